@@ -1,0 +1,30 @@
+"""lqgf-opt: LQG control with a time-varying disturbance forecast (Cheng & Tang).
+
+The closed-form core needs only numpy and scipy.  Conventions are stated once
+in ``docs/theory.md``.
+"""
+
+from .controller import OnlineController, Policy
+from .exceptions import (
+    DimensionError,
+    ForecastError,
+    LqgfError,
+    MissingDependencyError,
+    ProblemFileError,
+    SolverError,
+    ValidationError,
+)
+from .forecast import Forecast
+from .problem import Problem, load_problem, parse_problem
+from .solution import Cost, Solution
+from .solver import solve
+from .system import LQGSystem
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "LQGSystem", "Forecast", "Problem", "load_problem", "parse_problem", "solve",
+    "Solution", "Cost", "OnlineController", "Policy",
+    "LqgfError", "ValidationError", "DimensionError", "ForecastError",
+    "ProblemFileError", "SolverError", "MissingDependencyError", "__version__",
+]

@@ -1,0 +1,67 @@
+"""``lqgf solve FILE [--json]``: the closed-form solution."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..solver import solve
+from ._common import add_problem_argument, print_json, read_problem
+
+
+def register(sub) -> None:
+    p = sub.add_parser("solve", help="solve a problem file in closed form",
+                       description="Solve a problem file in closed form (Theorem 3.1, Eq. 25).")
+    add_problem_argument(p)
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object: cost, P, K, Sigma, L and N0")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    problem = read_problem(args.file)
+    sol = solve(problem)
+    if args.json:
+        print_json(sol.to_json())
+        return 0
+    print(summary(problem, sol, args.file))
+    return 0
+
+
+def summary(problem, sol, source: str = "") -> str:
+    sysm, fc, c = sol.system, sol.forecast, sol.cost
+    lines = []
+    title = problem.name or source or "problem"
+    lines.append(f"lqgf solve: {title}")
+    lines.append(f"  horizon T={sysm.T}, n={sysm.n}, m={sysm.m}, k={sysm.k}, "
+                 f"{'time-invariant' if sysm.is_time_invariant() else 'time-varying'}")
+    params = ", ".join(f"{k}={v}" for k, v in fc.params.items() if k != "W")
+    lines.append(f"  forecast: {fc.model}{' (' + params + ')' if params else ''}, {fc.K} portions")
+    lines.append("")
+    lines.append("  cost (Eq. 25)")
+    rows = [
+        ("J* total", c.total), ("J_lqr", c.lqr), ("J_est", c.est),
+        ("forecast part of J_lqr", c.forecast), ("classical J (Eq. 12)", c.classical),
+        ("value of forecast", c.value), ("  from feedforward", c.value_control),
+        ("  from the filter", c.value_filter),
+    ]
+    for name, val in rows:
+        lines.append(f"    {name:<26s}{val:>16.8g}")
+    if c.classical > 0:
+        lines.append(f"    {'saving vs classical':<26s}{100.0 * c.value / c.classical:>15.3f}%")
+    lines.append("")
+    np.set_printoptions(precision=5, suppress=True, linewidth=100)
+    lines.append("  P_0 =")
+    lines.extend("    " + row for row in str(sol.P[0]).splitlines())
+    lines.append("  K_0 =")
+    lines.extend("    " + row for row in str(sol.K[0]).splitlines())
+    if fc.K:
+        gaps = np.linalg.eigvalsh(sol.P[fc.t + 1] - sol.N0)[:, 0]
+        lines.append("")
+        lines.append(f"  N_0 of {fc.K} portions: min eig(P_(t+1) - N_0) = {gaps.min():.3g} "
+                     "(>= 0: every forecast helps)")
+        top = np.argsort(sol.savings)[::-1][:5]
+        lines.append("  largest savings Tr((P_(t+1) - N_0) hat-W):")
+        for j in top:
+            lines.append(f"    t={int(fc.t[j]):<5d} tau={int(fc.tau[j]):<5d} {sol.savings[j]:.6g}")
+    return "\n".join(lines)
+

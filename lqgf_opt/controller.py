@@ -1,0 +1,171 @@
+"""The online controller: the optimal law pi*_t (Eq. 21) run step by step.
+
+At step t the controller is handed y_t and the forecast portions revealed at
+t; it updates x-hat_t (Eqs. 15-16), returns u_t and predicts x-hat_{t+1|t}::
+
+    x-hat_t   = x-hat_{t|t-1} + L_t (y_t - C_t x-hat_{t|t-1})
+    u_t       = K_t x-hat_t - sum_{i >= t} G_{t,i} hat-w_{i|t}
+    x-hat_{t+1|t} = A_t x-hat_t + B_t u_t + hat-w_t
+
+Every array may carry a leading batch axis, so one controller runs many
+independent loops at once (used by the Monte Carlo engine).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Mapping, Protocol, runtime_checkable
+
+import numpy as np
+
+from .exceptions import DimensionError, ForecastError, ValidationError
+
+if TYPE_CHECKING:
+    from .solution import Solution
+
+__all__ = ["Policy", "OnlineController"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What any controller implements to be run in lqgf-opt's closed loops.
+
+    ``reset(batch)`` starts a new run of ``batch`` loops (``None``: a single
+    loop without batch axis); ``step(y, revealed)`` is called once per step
+    t = 0..T-1 with y_t, shape (k,) or (batch, k), and ``revealed``, a mapping
+    from a disturbance index i >= t to the sum of the portions of w_i revealed
+    at t, shape (n,) or (batch, n).  It returns u_t, shape (m,) or (batch, m).
+    """
+
+    def reset(self, batch: int | None = None) -> None: ...
+
+    def step(self, y: np.ndarray, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray: ...
+
+
+class OnlineController:
+    """Run a closed-form :class:`~lqgf_opt.Solution` online.
+
+    Parameters
+    ----------
+    solution : Solution
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sys = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3)
+    >>> ctrl = solve(sys, Forecast.preview(1, horizon=3, H=1)).controller()
+    >>> ctrl.reset()
+    >>> u0 = ctrl.step([0.5], {0: [0.1]})
+    >>> u0.shape
+    (1,)
+    """
+
+    def __init__(self, solution: "Solution") -> None:
+        self.solution = solution
+        sysm = solution.system
+        self._n, self._m, self._k, self._T = sysm.n, sysm.m, sysm.k, sysm.T
+        fc = solution.forecast
+        # declared portions by reveal time, for checking what is handed in
+        self._declared: list[dict[int, bool]] = [dict() for _ in range(self._T)]
+        zero = ~np.any(fc.cov != 0, axis=(1, 2)) if fc.K else np.zeros(0, dtype=bool)
+        for i, tau, z in zip(fc.t.tolist(), fc.tau.tolist(), zero.tolist()):
+            self._declared[tau][i] = bool(z)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, batch: int | None = None) -> None:
+        """Start a new run at t = 0 with x-hat_{0|-1} = 0 and no revealed forecast."""
+        if batch is not None and (isinstance(batch, bool) or int(batch) != batch or batch < 1):
+            raise ValidationError(f"batch: must be a positive integer or None, found {batch!r}")
+        self._batch = None if batch is None else int(batch)
+        shape = (self._n,) if batch is None else (int(batch), self._n)
+        self._xpred = np.zeros(shape)
+        self._xhat = np.zeros(shape)
+        self._known: dict[int, np.ndarray] = {}
+        self.t = 0
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """x-hat_t after the last step's measurement update (a copy)."""
+        return self._xhat.copy()
+
+    @property
+    def x_pred(self) -> np.ndarray:
+        """x-hat_{t|t-1}, the prediction for the next step (a copy)."""
+        return self._xpred.copy()
+
+    def known_forecast(self, i: int) -> np.ndarray:
+        """hat-w_{i|t}: the sum of the portions of w_i revealed so far (zeros if none)."""
+        val = self._known.get(int(i))
+        return np.zeros_like(self._xpred) if val is None else val.copy()
+
+    # ------------------------------------------------------------------ step
+    def _vector(self, value, size: int, name: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        want = (size,) if self._batch is None else (self._batch, size)
+        if arr.shape != want:
+            raise DimensionError(f"{name}: expected shape {want}, found {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValidationError(f"{name}: contains NaN or inf")
+        return arr
+
+    def step(self, y, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
+        """Consume y_t and the portions revealed at t; return u_t.
+
+        Parameters
+        ----------
+        y : array_like, shape (k,) or (batch, k)
+        revealed : mapping int -> array_like, shape (n,) or (batch, n), optional
+            For each i, the sum of the declared portions hat-w_i^(t).  Every
+            declared portion revealed at t must be given, except portions of
+            zero covariance (which are zero almost surely).
+
+        Returns
+        -------
+        ndarray, shape (m,) or (batch, m)
+
+        Raises
+        ------
+        ForecastError
+            A value for an undeclared portion, or a declared one missing.
+        DimensionError
+            Wrong shapes; or the horizon is already reached.
+        """
+        t = self.t
+        if t >= self._T:
+            raise DimensionError(f"step: the horizon T={self._T} is reached; call reset()")
+        sol = self.solution
+        y = self._vector(y, self._k, f"y[{t}]")
+        declared = self._declared[t]
+        revealed = {} if revealed is None else revealed
+        for i, val in revealed.items():
+            if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+                raise ForecastError(f"revealed: key {i!r} at step {t} is not an integer index")
+            i = int(i)
+            if i not in declared:
+                raise ForecastError(
+                    f"revealed[{i}] at step {t}: no portion of w_{i} is declared with tau={t}"
+                )
+            v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
+            self._known[i] = self._known[i] + v if i in self._known else v.copy()
+        for i, is_zero in declared.items():
+            if i not in revealed and not is_zero:
+                raise ForecastError(
+                    f"revealed: portion (t={i}, tau={t}) is declared but was not handed in at step {t}"
+                )
+        C, L = sol.system.C[t], sol.L[t]
+        innov = y - self._xpred @ C.T
+        xhat = self._xpred + innov @ L.T
+        u = xhat @ sol.K[t].T
+        idx, gains = sol.feedforward(t)
+        for i, G in zip(idx.tolist(), gains):
+            d = self._known.get(i)
+            if d is not None:
+                u = u - d @ G.T
+        dt = self._known.pop(t, None)
+        xnext = xhat @ sol.system.A[t].T + u @ sol.system.B[t].T
+        if dt is not None:
+            xnext = xnext + dt
+        self._xhat = xhat
+        self._xpred = xnext
+        self.t = t + 1
+        return u

@@ -1,0 +1,59 @@
+"""Exception classes of lqgf-opt.
+
+Every exception raised on purpose by the package derives from
+:class:`LqgfError` and also from the built-in exception a caller would
+naturally catch (``ValueError`` for bad data, ``ImportError`` for a missing
+optional dependency, ``RuntimeError`` for a failed numerical solve), so both
+``except LqgfError`` and ``except ValueError`` work.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "LqgfError",
+    "ValidationError",
+    "DimensionError",
+    "ForecastError",
+    "ProblemFileError",
+    "SolverError",
+    "MissingDependencyError",
+]
+
+
+class LqgfError(Exception):
+    """Base class of every error raised by lqgf-opt."""
+
+
+class ValidationError(LqgfError, ValueError):
+    """A value is invalid: NaN/inf, not symmetric, not PSD, out of range, ..."""
+
+
+class DimensionError(ValidationError):
+    """A matrix or list has the wrong shape or length."""
+
+
+class ForecastError(ValidationError):
+    """A forecast model or forecast portion is inconsistent with the problem."""
+
+
+class ProblemFileError(ValidationError):
+    """A problem file cannot be read: bad syntax, unknown or missing keys."""
+
+
+class SolverError(LqgfError, RuntimeError):
+    """A numerical solver did not return an optimal, accurate solution."""
+
+
+class MissingDependencyError(LqgfError, ImportError):
+    """An optional dependency is not installed.
+
+    The message names the extra to install, e.g. ``pip install 'lqgf-opt[cvxpy]'``.
+    """
+
+
+def missing_dependency(module: str, extra: str) -> MissingDependencyError:
+    """Build the error for a missing optional dependency."""
+    return MissingDependencyError(
+        f"the optional dependency {module!r} is not installed; "
+        f"install it with: pip install 'lqgf-opt[{extra}]'"
+    )

@@ -1,0 +1,163 @@
+"""A problem: a system plus a forecast, and the JSON/TOML problem-file format.
+
+File layout (JSON shown; TOML uses the same keys)::
+
+    {
+      "name": "optional", "description": "optional",
+      "horizon": 50,
+      "system": {"A": ..., "B": ..., "C": ..., "Q": ..., "R": ..., "X": ..., "V": ..., "QT": optional},
+      "forecast": {"model": "window", "W": ..., "H": 5, "gamma": 0.5, "alpha": 1.0,
+                   "convention": "lookahead"}
+    }
+
+Each system entry is one matrix or a list of per-step matrices (T of them for
+A, B, Q, R; T+1 for C, V).  Forecast models: ``window`` (W, H, gamma, alpha,
+optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
+(unforecast, portions = list of {t, tau, cov}).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from .exceptions import ProblemFileError
+from .forecast import Forecast
+from .system import LQGSystem
+
+__all__ = ["Problem", "load_problem", "parse_problem"]
+
+_TOP_KEYS = {"horizon", "system", "forecast", "name", "description"}
+_SYSTEM_KEYS = {"A", "B", "C", "Q", "R", "X", "V", "QT"}
+_SYSTEM_REQUIRED = _SYSTEM_KEYS - {"QT"}
+_FORECAST_KEYS = {
+    "window": ({"W", "H", "gamma", "alpha"}, {"convention"}),
+    "preview": ({"W", "H"}, set()),
+    "none": ({"W"}, set()),
+    "explicit": ({"unforecast", "portions"}, set()),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A system, its forecast model and optional metadata."""
+
+    system: LQGSystem
+    forecast: Forecast
+    name: str = ""
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        self.forecast.check_against(self.system.T, self.system.n)
+
+    def with_forecast(self, forecast: Forecast) -> "Problem":
+        """The same system with another forecast."""
+        return Problem(self.system, forecast, self.name, self.description)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The problem-file representation (round-trips through :func:`parse_problem`)."""
+        out: dict[str, Any] = {}
+        if self.name:
+            out["name"] = self.name
+        if self.description:
+            out["description"] = self.description
+        out["horizon"] = self.system.T
+        out["system"] = self.system.to_dict()
+        out["forecast"] = self.forecast.to_dict()
+        return out
+
+
+def _check_keys(obj: Any, where: str, required: set[str], optional: set[str]) -> Mapping[str, Any]:
+    if not isinstance(obj, Mapping):
+        raise ProblemFileError(f"{where}: expected a table/object, found {type(obj).__name__}")
+    unknown = set(obj) - required - optional
+    if unknown:
+        allowed = ", ".join(sorted(required | optional))
+        raise ProblemFileError(f"{where}: unknown key(s) {sorted(unknown)}; allowed keys: {allowed}")
+    missing = required - set(obj)
+    if missing:
+        raise ProblemFileError(f"{where}: missing required key(s) {sorted(missing)}")
+    return obj
+
+
+def parse_problem(data: Any) -> Problem:
+    """Build a :class:`Problem` from the decoded contents of a problem file.
+
+    Raises
+    ------
+    ProblemFileError
+        Unknown or missing keys, or a wrong type where a table is expected.
+    DimensionError, ValidationError, ForecastError
+        Invalid matrices or forecast parameters (the message names the field).
+    """
+    top = _check_keys(data, "problem", {"horizon", "system", "forecast"}, _TOP_KEYS - {"horizon", "system", "forecast"})
+    for key in ("name", "description"):
+        if key in top and not isinstance(top[key], str):
+            raise ProblemFileError(f"{key}: expected a string")
+    sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT"})
+    system = LQGSystem.create(
+        sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
+        horizon=top["horizon"], QT=sysd.get("QT"),
+    )
+    fd = top["forecast"]
+    if not isinstance(fd, Mapping):
+        raise ProblemFileError("forecast: expected a table/object")
+    model = fd.get("model")
+    if model not in _FORECAST_KEYS:
+        raise ProblemFileError(
+            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}"
+        )
+    req, opt = _FORECAST_KEYS[model]
+    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    T = system.T
+    if model == "window":
+        forecast = Forecast.window(
+            fd["W"], horizon=T, H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
+            convention=fd.get("convention", "lookahead"),
+        )
+    elif model == "preview":
+        forecast = Forecast.preview(fd["W"], horizon=T, H=fd["H"])
+    elif model == "none":
+        forecast = Forecast.none(fd["W"], horizon=T)
+    else:
+        if not isinstance(fd["portions"], list):
+            raise ProblemFileError("forecast.portions: expected a list of {t, tau, cov} tables")
+        forecast = Forecast.explicit(fd["unforecast"], fd["portions"], horizon=T, n=system.n)
+    return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
+
+
+def load_problem(path: str | Path) -> Problem:
+    """Read a ``.json`` or ``.toml`` problem file.
+
+    Raises
+    ------
+    ProblemFileError
+        The file is missing, unreadable, not valid JSON/TOML, or has bad keys.
+    DimensionError, ValidationError, ForecastError
+        Invalid contents.
+
+    Examples
+    --------
+    >>> prob = load_problem("examples/scalar_R1.json")  # doctest: +SKIP
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".toml"):
+        raise ProblemFileError(f"{path}: unsupported file type {suffix!r}; use .json or .toml")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ProblemFileError(f"{path}: cannot read file ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+        data = json.loads(text) if suffix == ".json" else tomllib.loads(text)
+    except UnicodeDecodeError as exc:
+        raise ProblemFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ProblemFileError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemFileError(f"{path}: invalid TOML: {exc}") from None
+    return parse_problem(data)

@@ -1,0 +1,159 @@
+"""Result objects of the closed-form solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .exceptions import ForecastError
+from .forecast import Forecast
+from .system import LQGSystem
+
+if TYPE_CHECKING:
+    from .controller import OnlineController
+
+__all__ = ["Cost", "Solution"]
+
+
+@dataclass(frozen=True)
+class Cost:
+    """Decomposition of the optimal average cost (Eq. 25) and of the forecast's value.
+
+    Attributes
+    ----------
+    total : float
+        J* = lqr + est.
+    lqr : float
+        Tr(P_0 X) + sum Tr(N_0 hat-W) + sum_t Tr(P_{t+1} tilde-W_t).
+    est : float
+        sum_{t=0}^{T} Tr((Q_t - P_t) Sigma_t) + sum_{t=1}^{T} Tr(P_t A_{t-1} Sigma_{t-1} A_{t-1}').
+    forecast : float
+        The forecast portions' share of ``lqr``: sum over portions of Tr(N_0 hat-W).
+    classical : float
+        Eq. 12: the optimal cost of the same system when the forecast is ignored
+        (W_t = tilde-W_t + hat-W_t, no feedforward).
+    classical_est : float
+        ``est`` of the classical problem.
+    value : float
+        classical - total, the value of the forecast.
+    value_control : float
+        sum over portions of Tr((P_{t+1} - N_0) hat-W): the feedforward's share of ``value``.
+    value_filter : float
+        classical_est - est: the filter's share of ``value``.
+    """
+
+    total: float
+    lqr: float
+    est: float
+    forecast: float
+    classical: float
+    classical_est: float
+    value: float
+    value_control: float
+    value_filter: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """Closed-form solution of the LQG problem with forecast.
+
+    All arrays have time on the leading axis.
+
+    Attributes
+    ----------
+    system : LQGSystem
+    forecast : Forecast
+    cost : Cost
+    P : (T+1, n, n)          Riccati matrices, P[T] = Q_T
+    K : (T, m, n)            feedback gains
+    S : (T, m, m)            R_t + B_t' P_{t+1} B_t
+    Sigma_pred : (T+1, n, n) Sigma_{t|t-1}, Sigma_pred[0] = X
+    Sigma : (T+1, n, n)      Sigma_t
+    L : (T+1, n, k)          forecast-aware Kalman gains
+    Sigma_classical : (T+1, n, n)  Sigma_t of the filter that ignores the forecast
+    L_classical : (T+1, n, k)
+    N0 : (K, n, n)           N_0 of portion k, aligned with ``forecast.t`` / ``forecast.tau``
+    savings : (K,)           Tr((P_{t+1} - N_0) hat-W) per portion
+    """
+
+    system: LQGSystem
+    forecast: Forecast
+    cost: Cost
+    P: np.ndarray
+    K: np.ndarray
+    S: np.ndarray
+    F: np.ndarray
+    Acl: np.ndarray
+    Sigma_pred: np.ndarray
+    Sigma: np.ndarray
+    L: np.ndarray
+    Sigma_classical: np.ndarray
+    L_classical: np.ndarray
+    N0: np.ndarray
+    savings: np.ndarray
+    M_i: np.ndarray
+    M_j: np.ndarray
+    M_stored: np.ndarray
+    ff_t: np.ndarray
+    ff_i: np.ndarray
+    ff_gain: np.ndarray
+    ff_start: np.ndarray
+
+    def N0_at(self, t: int, tau: int) -> np.ndarray:
+        """N_0(hat-w_t^(tau)) of a declared portion, shape (n, n)."""
+        return self.N0[self.forecast.index(t, tau)]
+
+    def M(self, i: int, t: int) -> np.ndarray:
+        """Coupling matrix M_{i,t} (Eq. 19) for 0 <= t <= i + 1 <= T, shape (n, n).
+
+        M_{i,i+1} = P_{i+1} by convention.  Pairs needed by the forecast are
+        stored; any other pair is computed on demand as P_{i+1} Acl_i ... Acl_t.
+        """
+        T = self.system.T
+        if not (0 <= i < T and 0 <= t <= i + 1):
+            raise ForecastError(f"M(i={i}, t={t}): need 0 <= i < T={T} and 0 <= t <= i + 1")
+        lo = np.searchsorted(self.M_j, t, side="left")
+        hi = np.searchsorted(self.M_j, t, side="right")
+        hit = lo + np.nonzero(self.M_i[lo:hi] == i)[0]
+        if hit.size:
+            return self.M_stored[hit[0]].copy()
+        out = self.P[i + 1].copy()
+        for s in range(i, t - 1, -1):
+            out = out @ self.Acl[s]
+        return out
+
+    def feedforward(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Feedforward of step t: indices i and gains G_{t,i}, shapes (q,) and (q, m, n).
+
+        The optimal input is ``u_t = K_t x-hat_t - sum_q G[q] hat-w_{i[q]|t}``.
+        """
+        a, b = self.ff_start[t], self.ff_start[t + 1]
+        return self.ff_i[a:b], self.ff_gain[a:b]
+
+    def controller(self) -> "OnlineController":
+        """A fresh :class:`lqgf_opt.OnlineController` running this solution."""
+        from .controller import OnlineController
+
+        return OnlineController(self)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object printed by ``lqgf solve --json``."""
+        return {
+            "horizon": self.system.T,
+            "dimensions": {"n": self.system.n, "m": self.system.m, "k": self.system.k},
+            "cost": self.cost.as_dict(),
+            "P": self.P.tolist(),
+            "K": self.K.tolist(),
+            "Sigma": self.Sigma.tolist(),
+            "L": self.L.tolist(),
+            "N0": [
+                {"t": int(a), "tau": int(b), "matrix": c.tolist(), "saving": float(s)}
+                for a, b, c, s in zip(self.forecast.t, self.forecast.tau, self.N0, self.savings)
+            ],
+        }
+

@@ -1,0 +1,176 @@
+"""The linear-Gaussian system: dynamics, observations, cost and noise covariances.
+
+Conventions (see ``docs/theory.md``)::
+
+    x_{t+1} = A_t x_t + B_t u_t + w_t,   t = 0..T-1
+    y_t     = C_t x_t + v_t,             t = 0..T
+    J = sum_{t<T} (x_t' Q_t x_t + u_t' R_t u_t) + x_T' Q_T x_T
+    x_0 ~ N(0, X),  v_t ~ N(0, V_t)
+
+The disturbance ``w_t`` and its forecast live in :class:`lqgf_opt.Forecast`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._validate import as_matrix, as_sequence, check_covariance, check_int
+from .exceptions import DimensionError
+
+__all__ = ["LQGSystem"]
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.ascontiguousarray(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class LQGSystem:
+    """A finite-horizon, possibly time-varying, linear-Gaussian system.
+
+    Build it with :meth:`LQGSystem.create`, which validates every field; the
+    attributes below are then read-only arrays with time on the leading axis.
+
+    Attributes
+    ----------
+    T : int
+        Horizon (number of control steps).
+    n, m, k : int
+        State, input and output dimensions.
+    A : ndarray, shape (T, n, n)
+    B : ndarray, shape (T, n, m)
+    C : ndarray, shape (T+1, k, n)
+    Q : ndarray, shape (T+1, n, n)
+        State weights; ``Q[T]`` is the terminal weight Q_T.
+    R : ndarray, shape (T, m, m)
+        Input weights, positive definite.
+    X : ndarray, shape (n, n)
+        Covariance of x_0.
+    V : ndarray, shape (T+1, k, k)
+        Covariances of v_t.
+    """
+
+    T: int
+    n: int
+    m: int
+    k: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    X: np.ndarray
+    V: np.ndarray
+
+    @classmethod
+    def create(
+        cls,
+        A: Any,
+        B: Any,
+        C: Any,
+        Q: Any,
+        R: Any,
+        X: Any,
+        V: Any,
+        *,
+        horizon: int,
+        QT: Any = None,
+    ) -> "LQGSystem":
+        """Validate the data and build the system.
+
+        Parameters
+        ----------
+        A, B, Q, R : array_like
+            One matrix, or ``horizon`` matrices (a list or an array with time on
+            the leading axis).
+        C, V : array_like
+            One matrix, or ``horizon + 1`` matrices.
+        X : array_like
+            Covariance of the initial state, (n, n), positive semidefinite.
+        horizon : int
+            T >= 1.
+        QT : array_like, optional
+            Terminal weight; defaults to the last Q.
+
+        Returns
+        -------
+        LQGSystem
+
+        Raises
+        ------
+        DimensionError
+            A matrix or a list has the wrong shape or length.
+        ValidationError
+            NaN/inf, an asymmetric or indefinite weight/covariance, R not
+            positive definite, or horizon < 1.
+
+        Examples
+        --------
+        >>> sys = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=20)
+        >>> sys.A.shape
+        (20, 1, 1)
+        """
+        T = check_int(horizon, "horizon", 1)
+        A_ = as_sequence(A, "system.A", T)
+        n = A_.shape[1]
+        if A_.shape[2] != n:
+            raise DimensionError(
+                f"system.A: Incompatible dimensions of A matrix; expected ({n}, {n}) "
+                f"but found {A_.shape[1:]}"
+            )
+        B_ = as_sequence(B, "system.B", T, (n, None))
+        m = B_.shape[2]
+        C_ = as_sequence(C, "system.C", T + 1, (None, n))
+        k = C_.shape[1]
+        Q_ = check_covariance(as_sequence(Q, "system.Q", T, (n, n)), "system.Q")
+        QT_ = Q_[-1] if QT is None else check_covariance(
+            as_matrix(QT, "system.QT", (n, n)), "system.QT", per_step=False
+        )
+        R_ = check_covariance(as_sequence(R, "system.R", T, (m, m)), "system.R", definite=True)
+        X_ = check_covariance(as_matrix(X, "system.X", (n, n)), "system.X", per_step=False)
+        V_ = check_covariance(as_sequence(V, "system.V", T + 1, (k, k)), "system.V")
+        Qfull = np.concatenate([Q_, QT_[None]], axis=0)
+        return cls(
+            T=T, n=n, m=m, k=k,
+            A=_frozen(A_), B=_frozen(B_), C=_frozen(C_), Q=_frozen(Qfull),
+            R=_frozen(R_), X=_frozen(X_), V=_frozen(V_),
+        )
+
+    @property
+    def QT(self) -> np.ndarray:
+        """Terminal state weight Q_T, shape (n, n)."""
+        return self.Q[self.T]
+
+    def with_horizon(self, horizon: int) -> "LQGSystem":
+        """The same system over another horizon (time-invariant systems only)."""
+        if not self.is_time_invariant():
+            raise DimensionError("with_horizon: only a time-invariant system can be re-horizoned")
+        return LQGSystem.create(
+            self.A[0], self.B[0], self.C[0], self.Q[0], self.R[0], self.X, self.V[0],
+            horizon=horizon, QT=self.QT,
+        )
+
+    def is_time_invariant(self) -> bool:
+        """True when every per-step matrix is the same at every step."""
+        return all(
+            bool(np.all(arr == arr[0]))
+            for arr in (self.A, self.B, self.C, self.Q[: self.T], self.R, self.V)
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Problem-file representation (matrices as nested lists)."""
+        def enc(arr: np.ndarray) -> Any:
+            if np.all(arr == arr[0]):
+                return arr[0].tolist()
+            return arr.tolist()
+
+        return {
+            "A": enc(self.A), "B": enc(self.B), "C": enc(self.C),
+            "Q": enc(self.Q[: self.T]), "QT": self.QT.tolist(), "R": enc(self.R),
+            "X": self.X.tolist(), "V": enc(self.V),
+        }
