@@ -4,14 +4,14 @@
 
     Sigma_{0|-1} = X
     L_t        = Sigma_{t|t-1} C_t' (C_t Sigma_{t|t-1} C_t' + V_t)^+
-    Sigma_t    = (I - L_t C_t) Sigma_{t|t-1} (I - L_t C_t)' + L_t V_t L_t'
+    Sigma_t    = Sigma_{t|t-1} - L_t C_t Sigma_{t|t-1}
     Sigma_{t+1|t} = A_t Sigma_t A_t' + Wpred_t
 
 ``Wpred_t`` is tilde-W_t for the forecast-aware filter and W_t for the
 classical one.  ``^+`` is a pseudo-inverse: the innovation covariance may be
 singular (V_t = 0, perfect forecasts, C rank-deficient) and the conditional
-mean of a Gaussian is then still given by it.  The Joseph form keeps Sigma_t
-symmetric PSD for any gain.
+mean of a Gaussian is then still given by it.  On that path the update uses
+the Joseph form, which keeps Sigma_t symmetric PSD for any gain.
 """
 
 from __future__ import annotations
@@ -19,13 +19,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
-from .riccati import same_as_next
+from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
 
 __all__ = ["FilterResult", "kalman_covariances", "INNOVATION_RTOL"]
 
-#: Eigenvalues of the innovation covariance below this fraction of the scale
-#: that round-off in it can reach are treated as exact zeros (no information).
+#: Eigenvalues (Cholesky pivots) of the innovation covariance below this
+#: fraction of the scale that round-off in it can reach are treated as exact
+#: zeros: that direction carries no information.
 INNOVATION_RTOL = 1e-12
 
 
@@ -45,28 +47,31 @@ class FilterResult:
     L: np.ndarray
 
 
-def _gain(Sp: np.ndarray, C: np.ndarray, V: np.ndarray, tol: float) -> np.ndarray:
+def _update_singular(Sp: np.ndarray, C: np.ndarray, V: np.ndarray, tol: float):
+    """Measurement update with a pseudo-inverse of the innovation covariance."""
     CSp = C @ Sp
     Sy = CSp @ C.T + V
-    Sy = 0.5 * (Sy + Sy.T)
-    try:
-        chol = np.linalg.cholesky(Sy)
-        if np.min(np.diagonal(chol)) ** 2 > tol:
-            return np.linalg.solve(Sy, CSp).T
-    except np.linalg.LinAlgError:
-        pass
-    s, U = np.linalg.eigh(Sy)
+    s, U = np.linalg.eigh(0.5 * (Sy + Sy.T))
     keep = s > max(tol, INNOVATION_RTOL * s[-1])
-    if not np.any(keep):
-        return np.zeros((Sp.shape[0], C.shape[0]))
-    Uk = U[:, keep]
-    return (CSp.T @ Uk) @ (Uk.T / s[keep, None])
+    if np.any(keep):
+        Uk = U[:, keep]
+        L = (CSp.T @ Uk) @ (Uk.T / s[keep, None])
+    else:
+        L = np.zeros((Sp.shape[0], C.shape[0]))
+    IKC = np.eye(Sp.shape[0]) - L @ C
+    St = IKC @ Sp @ IKC.T + L @ V @ L.T
+    return L, St
 
 
 def kalman_covariances(
-    A: np.ndarray, C: np.ndarray, V: np.ndarray, X: np.ndarray, Wpred: np.ndarray
-) -> FilterResult:
-    """Run the filter's covariance recursion.
+    A: np.ndarray,
+    C: np.ndarray,
+    V: np.ndarray,
+    X: np.ndarray,
+    *Wpred: np.ndarray,
+    shortcut: bool = True,
+) -> list[FilterResult]:
+    """Run the filter's covariance recursion for one or more prediction covariances.
 
     Parameters
     ----------
@@ -74,56 +79,84 @@ def kalman_covariances(
     C : (T+1, k, n)
     V : (T+1, k, k)
     X : (n, n)
-    Wpred : (T, n, n)
-        Covariance of the part of w_t unknown to the filter at time t.
+    *Wpred : (T, n, n) each
+        Covariance of the part of w_t unknown to the filter at time t, one
+        array per filter; the filters run together in one loop.
 
     Returns
     -------
-    FilterResult
+    list of FilterResult, one per ``Wpred``.
 
     Notes
     -----
-    As in :func:`lqgf_opt.riccati.riccati`, once the step data repeats bitwise
-    and Sigma_{t|t-1} is a floating-point fixed point, the remaining steps are
-    copied; the result is bitwise what the full loop gives.
+    With ``shortcut`` (default), once the filter state cycles bit for bit over
+    a stretch of identical step data the rest of the stretch is copied (see
+    :mod:`lqgf_opt._recursion`); the result is bitwise what
+    ``shortcut=False`` gives.
     """
     T = A.shape[0]
     n, k = C.shape[2], C.shape[1]
-    Sp_all = np.empty((T + 1, n, n))
-    S_all = np.empty((T + 1, n, n))
-    L_all = np.empty((T + 1, n, k))
-    eye = np.eye(n)
+    G = len(Wpred)
+    W = np.stack(Wpred)
+    Sp_all = np.empty((G, T + 1, n, n))
+    S_all = np.empty((G, T + 1, n, n))
+    L_all = np.empty((G, T + 1, n, k))
+    CT = np.ascontiguousarray(np.swapaxes(C, 1, 2))
+    AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
     # Scale that round-off in Sigma_{t|t-1} (hence in the innovation covariance) can reach.
     c2 = np.sum(C * C, axis=(1, 2))
     a2 = np.sum(A * A, axis=(1, 2))
     vnorm = np.abs(V).sum(axis=(1, 2))
-    wnorm = np.abs(Wpred).sum(axis=(1, 2))
+    wnorm = np.abs(W).sum(axis=(2, 3))
     # same[t]: the data used by step t (C_t, V_t, A_t, Wpred_t) equals step t+1's
-    same = np.zeros(T, dtype=bool)
-    if T > 1:
-        same[: T - 1] = same_as_next(C[:T], V[:T], A, Wpred)
-    Sp = np.array(X, dtype=float)
-    scale = np.trace(Sp)  # magnitude of what entered Sigma_{t|t-1}
-    fixed = False  # step t would repeat step t-1 bit for bit
-    for t in range(T + 1):
-        Sp_all[t] = Sp
-        if fixed:
-            S_all[t] = S_all[t - 1]
-            L_all[t] = L_all[t - 1]
-            fixed = bool(same[t])
-            continue
-        Ct = C[t]
-        L = _gain(Sp, Ct, V[t], INNOVATION_RTOL * (c2[t] * scale + vnorm[t]))
-        IKC = eye - L @ Ct
-        St = IKC @ Sp @ IKC.T + L @ V[t] @ L.T
-        St = 0.5 * (St + St.T)
-        S_all[t] = St
-        L_all[t] = L
+    same = same_as_next(C[:T], V[:T], A, *W)
+    run_lo, run_hi = data_runs(same, T)
+    Sp_all[:, 0] = X
+    Sp_by_t = np.swapaxes(Sp_all, 0, 1)  # view, time first
+    # scale_t: magnitude of what entered Sigma_{t|t-1}, so of its round-off
+    tr_all = np.empty((T + 1, G))
+    tr_all[0] = np.trace(X)
+    scale_all = np.empty((T + 1, G))
+    scale_all[0] = tr_all[0]
+    Xs = np.empty((G, k, n))
+    Ch = np.empty((G, k, k))
+    info = np.empty(G, dtype=np.int64)
+    t = 0
+    while t <= T:
+        Sp = Sp_all[:, t]
+        CSp = C[t] @ Sp
+        Sy = CSp @ CT[t] + V[t]
+        tol = INNOVATION_RTOL * (c2[t] * scale_all[t] + vnorm[t])
+        for g in range(G):
+            Ch[g], Xs[g], info[g] = dposv(Sy[g], CSp[g])
+        pivot = Ch.diagonal(axis1=1, axis2=2).min(axis=1)
+        singular = np.nonzero((info != 0) | (pivot * pivot <= tol))[0]
+        Xs[singular] = 0.0  # replaced below; keeps the batched product finite
+        L_all[:, t] = Xs.transpose(0, 2, 1)
+        St = Sp - CSp.transpose(0, 2, 1) @ Xs
+        for g in singular:
+            L_all[g, t], St[g] = _update_singular(Sp[g], C[t], V[t], tol[g])
+        S_all[:, t] = St
         if t == T:
             break
-        Snext = A[t] @ St @ A[t].T + Wpred[t]
-        Snext = 0.5 * (Snext + Snext.T)
-        new_scale = a2[t] * np.trace(Sp) + wnorm[t] + np.trace(Snext)
-        fixed = bool(same[t]) and new_scale == scale and np.array_equal(Snext, Sp)
-        Sp, scale = Snext, new_scale
-    return FilterResult(Sigma_pred=Sp_all, Sigma=S_all, L=L_all)
+        Snext = A[t] @ St @ AT[t] + W[:, t]
+        Snext = 0.5 * (Snext + Snext.transpose(0, 2, 1))
+        Sp_all[:, t + 1] = Snext
+        tr_all[t + 1] = Snext.trace(axis1=1, axis2=2)
+        scale_all[t + 1] = a2[t] * tr_all[t] + wnorm[:, t] + tr_all[t + 1]
+        lo, hi = run_lo[t], run_hi[t]
+        if shortcut and hi > t and t % CHECK_EVERY == 0:
+            # state_{t+1} == state_{t+1-p} with data equal from t+1-p on: steps repeat with period p
+            p = period(Sp_by_t, t + 1, range(-1, -min(MAX_PERIOD, t + 1 - lo) - 1, -1), scale_all)
+            if p:
+                j = np.arange(t + 1, hi + 1)
+                src = j - p * ((j - t - 1) // p + 1)
+                S_all[:, j] = S_all[:, src]
+                L_all[:, j] = L_all[:, src]
+                Sp_by_t[j + 1] = Sp_by_t[src + 1]
+                scale_all[j + 1] = scale_all[src + 1]
+                tr_all[j + 1] = tr_all[src + 1]
+                t = hi
+        t += 1
+    S_all = 0.5 * (S_all + np.swapaxes(S_all, 2, 3))
+    return [FilterResult(Sigma_pred=Sp_all[g], Sigma=S_all[g], L=L_all[g]) for g in range(G)]

@@ -13,10 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
+from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
+from .exceptions import SolverError
 from .system import LQGSystem
 
-__all__ = ["RiccatiResult", "riccati", "same_as_next"]
+__all__ = ["RiccatiResult", "riccati"]
 
 
 @dataclass(frozen=True)
@@ -41,43 +44,45 @@ class RiccatiResult:
     Acl: np.ndarray
 
 
-def same_as_next(*arrays: np.ndarray) -> np.ndarray:
-    """``out[t]`` is True when every array is bitwise equal at t and t+1."""
-    length = arrays[0].shape[0]
-    out = np.ones(max(length - 1, 0), dtype=bool)
-    for arr in arrays:
-        out &= np.all(arr[1:] == arr[:-1], axis=tuple(range(1, arr.ndim)))
-    return out
-
-
-def riccati(system: LQGSystem) -> RiccatiResult:
+def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
     """Run the backward recursion.
 
-    The loop is the only sequential part.  Once the data of consecutive steps
-    is bitwise identical and P has reached a floating-point fixed point, every
-    further step would compute the same bits again, so they are copied; the
-    result is identical to running the loop in full.
+    The loop is the only sequential part.  With ``shortcut`` (default), once
+    P cycles bit for bit over a stretch of identical step data the rest of
+    the stretch is copied (see :mod:`lqgf_opt._recursion`); the result is
+    bitwise identical to ``shortcut=False``.
     """
     A, B, Q, R = system.A, system.B, system.Q, system.R
     T, n = system.T, system.n
     P = np.empty((T + 1, n, n))
     P[T] = system.QT
     same = same_as_next(A, B, Q[:T], R)  # same[t]: data of step t equals step t+1
-    BT = np.swapaxes(B, 1, 2)
-    fixed = False
-    for t in range(T - 1, -1, -1):
-        if fixed and same[t]:
-            P[t] = P[t + 1]
-            continue
+    run_lo, run_hi = data_runs(same, T)
+    BT = np.ascontiguousarray(np.swapaxes(B, 1, 2))
+    AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
+    t = T - 1
+    while t >= 0:
         P1 = P[t + 1]
-        BtP = BT[t] @ P1
-        BtPA = BtP @ A[t]
-        S = R[t] + BtP @ B[t]
-        G = np.linalg.solve(S, BtPA)
-        Pt = Q[t] + A[t].T @ (P1 @ A[t]) - BtPA.T @ G
+        P1A = P1 @ A[t]
+        BtPA = BT[t] @ P1A
+        S = R[t] + (BT[t] @ P1) @ B[t]
+        # S is positive definite because R_t is; LAPACK posv keeps the per-step
+        # overhead low (this loop is the sequential bottleneck).
+        _, G, info = dposv(S, BtPA)
+        if info != 0:
+            raise SolverError(f"Riccati step t={t}: R_t + B_t' P_(t+1) B_t is not positive definite")
+        Pt = Q[t] + AT[t] @ P1A - BtPA.T @ G
         Pt = 0.5 * (Pt + Pt.T)
         P[t] = Pt
-        fixed = np.array_equal(Pt, P1)
+        lo = run_lo[t]
+        if shortcut and lo < t and t % CHECK_EVERY == 0:
+            # P_t == P_{t+p} with data_t..data_{t+p-1} equal: P_s = P_{s+p} down to the run's start
+            p = period(P, t, range(1, min(MAX_PERIOD, run_hi[t] - t + 1) + 1))
+            if p:
+                dst = np.arange(lo, t)
+                P[dst] = P[dst + p * ((t - dst + p - 1) // p)]
+                t = lo
+        t -= 1
     # Everything else follows from P in batched form.
     P1 = P[1:]
     BtP = BT @ P1

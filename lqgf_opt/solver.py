@@ -65,9 +65,10 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
     forecast.check_against(system.T, system.n)
 
     ric = riccati(system)
-    filt = kalman_covariances(system.A, system.C, system.V, system.X, forecast.unforecast)
     Wtot = forecast.total
-    filt_cl = kalman_covariances(system.A, system.C, system.V, system.X, Wtot)
+    filt, filt_cl = kalman_covariances(
+        system.A, system.C, system.V, system.X, forecast.unforecast, Wtot
+    )
     cpl = coupling(ric.P, ric.Acl, ric.Lam, ric.F, forecast.t, forecast.tau)
 
     P = ric.P

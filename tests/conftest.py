@@ -1,0 +1,92 @@
+"""Shared fixtures and seeded generators of random test problems."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqgf_opt import Forecast, LQGSystem, Problem, load_problem
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+
+def random_psd(rng: np.random.Generator, n: int, rank: int | None = None, scale: float = 1.0) -> np.ndarray:
+    """A random symmetric PSD matrix of the given rank (full by default)."""
+    r = n if rank is None else rank
+    G = rng.standard_normal((n, r)) * np.sqrt(scale / max(r, 1))
+    return G @ G.T
+
+
+def random_system(
+    rng: np.random.Generator,
+    n: int = 3,
+    m: int = 2,
+    k: int = 2,
+    T: int = 6,
+    *,
+    time_varying: bool = False,
+    V_zero: bool = False,
+    Q_rank: int | None = None,
+) -> LQGSystem:
+    """A random system; time-varying ones get fresh matrices at every step."""
+    steps = T if time_varying else 1
+
+    def seq(make, count):
+        mats = [make() for _ in range(count)]
+        return mats if time_varying else mats[0]
+
+    A = seq(lambda: rng.standard_normal((n, n)) * 0.6, steps)
+    B = seq(lambda: rng.standard_normal((n, m)), steps)
+    C = seq(lambda: rng.standard_normal((k, n)), steps + (1 if time_varying else 0))
+    Q = seq(lambda: random_psd(rng, n, Q_rank), steps)
+    R = seq(lambda: random_psd(rng, m) + 0.3 * np.eye(m), steps)
+    V = (np.zeros((k, k)) if V_zero else
+         seq(lambda: random_psd(rng, k) + 0.05 * np.eye(k), steps + (1 if time_varying else 0)))
+    X = random_psd(rng, n)
+    return LQGSystem.create(A, B, C, Q, R, X, V, horizon=T, QT=random_psd(rng, n))
+
+
+def random_forecast(
+    rng: np.random.Generator,
+    T: int,
+    n: int,
+    *,
+    max_lag: int = 3,
+    unforecast_rank: int | None = None,
+    portion_rank: int | None = None,
+    density: float = 0.7,
+) -> Forecast:
+    """Random explicit portions (t, tau) with t - tau <= max_lag."""
+    portions = []
+    for t in range(T):
+        for tau in range(max(0, t - max_lag), t + 1):
+            if rng.random() < density:
+                portions.append((t, tau, random_psd(rng, n, portion_rank, 0.5)))
+    Wt = [random_psd(rng, n, unforecast_rank, 0.5) if unforecast_rank != 0 else np.zeros((n, n))
+          for _ in range(T)]
+    return Forecast.explicit(Wt, portions, horizon=T)
+
+
+def random_problem(seed: int, **kw) -> Problem:
+    rng = np.random.default_rng(seed)
+    fkw = {k: kw.pop(k) for k in ("max_lag", "unforecast_rank", "portion_rank", "density") if k in kw}
+    system = random_system(rng, **kw)
+    return Problem(system, random_forecast(rng, system.T, system.n, **fkw))
+
+
+@pytest.fixture(scope="session")
+def robot() -> Problem:
+    return load_problem(EXAMPLES / "robot.json")
+
+
+@pytest.fixture(scope="session")
+def scalar_r1() -> Problem:
+    return load_problem(EXAMPLES / "scalar_R1.json")
+
+
+@pytest.fixture(scope="session")
+def scalar_r100() -> Problem:
+    return load_problem(EXAMPLES / "scalar_R100.json")
