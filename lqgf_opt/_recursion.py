@@ -32,12 +32,13 @@ def data_runs(same: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
 
     ``same[t]`` says whether step t and step t+1 use identical data.
     """
-    lo = np.zeros(length, dtype=np.int64)
-    hi = np.full(length, length - 1, dtype=np.int64)
-    for t in range(1, length):
-        lo[t] = lo[t - 1] if same[t - 1] else t
-    for t in range(length - 2, -1, -1):
-        hi[t] = hi[t + 1] if same[t] else t
+    idx = np.arange(length, dtype=np.int64)
+    starts = np.ones(length, dtype=bool)
+    starts[1:] = ~same[: length - 1]
+    lo = np.maximum.accumulate(np.where(starts, idx, 0))
+    ends = np.ones(length, dtype=bool)
+    ends[:-1] = ~same[: length - 1]
+    hi = np.minimum.accumulate(np.where(ends, idx, length - 1)[::-1])[::-1]
     return lo, hi
 
 
@@ -47,8 +48,10 @@ def period(states: np.ndarray, at: int, offsets: range, *extra: np.ndarray) -> i
     ``offsets`` holds signed offsets; ``extra`` arrays must match too.
     """
     ref = states[at]
+    key = ref.flat[0]  # cheap necessary condition before the full comparison
     for p in offsets:
-        if np.array_equal(ref, states[at + p]) and all(
+        other = states[at + p]
+        if other.flat[0] == key and np.array_equal(ref, other) and all(
             np.array_equal(e[at], e[at + p]) for e in extra
         ):
             return abs(p)

@@ -64,7 +64,8 @@ def coupling(
     m = F.shape[1]
     K = t.size
     N0 = np.empty((K, n, n))
-    rows = np.unique(t)                       # disturbance indices i with portions
+    # disturbance indices i with portions (t is sorted)
+    rows = t[np.concatenate(([True], t[1:] != t[:-1]))] if K else t
     min_tau = np.full(T, T, dtype=np.int64)
     np.minimum.at(min_tau, t, tau)
     lag = rows - min_tau[rows]                # deepest reveal lag of each w_i
@@ -82,7 +83,7 @@ def coupling(
         act = np.nonzero(lag >= k)[0]
         s = rows[act] - k
         Ma = cur[act]
-        cum[act] += Ma @ Lam[s] @ np.swapaxes(Ma, 1, 2)
+        cum[act] += Ma @ Lam[s] @ Ma.transpose(0, 2, 1).copy()
         done = np.nonzero(port_lag == k)[0]
         if done.size:
             r = port_row[done]
@@ -113,7 +114,7 @@ def coupling(
     cur_t = rows
     cur_g = F[rows] @ P[rows + 1]
     fut_t = M_j - 1
-    fut_g = F[fut_t] @ np.swapaxes(M, 1, 2)
+    fut_g = F[fut_t] @ M.transpose(0, 2, 1).copy()
     ff_t = np.concatenate([cur_t, fut_t]).astype(np.int64)
     ff_i = np.concatenate([rows, M_i]).astype(np.int64)
     ff_gain = np.concatenate([cur_g, fut_g]) if ff_t.size else np.zeros((0, m, n))

@@ -13,6 +13,7 @@ and ``cov`` (K, n, n), sorted by (t, tau); never a dense T x T x n x n array.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Iterable, Mapping
 
 import numpy as np
@@ -276,17 +277,19 @@ class Forecast:
         """Number of declared portions."""
         return int(self.t.size)
 
-    @property
+    @cached_property
     def forecastable(self) -> np.ndarray:
-        """hat-W_t = sum_tau hat-W_t^(tau), shape (T, n, n)."""
+        """hat-W_t = sum_tau hat-W_t^(tau), shape (T, n, n) (read-only)."""
         out = np.zeros((self.T, self.n, self.n))
-        np.add.at(out, self.t, self.cov)
-        return out
+        if self.K:
+            starts = np.flatnonzero(np.concatenate(([True], self.t[1:] != self.t[:-1])))
+            out[self.t[starts]] = np.add.reduceat(self.cov, starts, axis=0)
+        return _frozen(out)
 
-    @property
+    @cached_property
     def total(self) -> np.ndarray:
-        """W_t = tilde-W_t + hat-W_t, shape (T, n, n)."""
-        return self.unforecast + self.forecastable
+        """W_t = tilde-W_t + hat-W_t, shape (T, n, n) (read-only)."""
+        return _frozen(self.unforecast + self.forecastable)
 
     def index(self, t: int, tau: int) -> int:
         """Position of portion (t, tau) in the arrays, or raise ForecastError."""

@@ -103,59 +103,73 @@ def kalman_covariances(
     L_all = np.empty((G, T + 1, n, k))
     CT = np.ascontiguousarray(np.swapaxes(C, 1, 2))
     AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
-    # Scale that round-off in Sigma_{t|t-1} (hence in the innovation covariance) can reach.
+    # Round-off scale of the innovation covariance at step t, from the stored
+    # Sigma_{t-1|t-2} and Sigma_{t|t-1} (only needed on the singular path).
     c2 = np.sum(C * C, axis=(1, 2))
     a2 = np.sum(A * A, axis=(1, 2))
     vnorm = np.abs(V).sum(axis=(1, 2))
     wnorm = np.abs(W).sum(axis=(2, 3))
+
+    def tolerance(t: int) -> np.ndarray:
+        scale = np.trace(Sp_all[:, t], axis1=1, axis2=2)
+        if t > 0:
+            scale = scale + a2[t - 1] * np.trace(Sp_all[:, t - 1], axis1=1, axis2=2) + wnorm[:, t - 1]
+        return INNOVATION_RTOL * (c2[t] * scale + vnorm[t])
+
+    # S^y_t >= V_t >= lambda_min(V_t) I: a well-conditioned V_t makes every
+    # innovation covariance safely positive definite, and the pivot test can be
+    # skipped (the common case).
+    vmin = np.linalg.eigvalsh(0.5 * (V + np.swapaxes(V, 1, 2)))[:, 0]
+    v_safe = (vmin > np.sqrt(INNOVATION_RTOL) * vnorm).tolist()
     # same[t]: the data used by step t (C_t, V_t, A_t, Wpred_t) equals step t+1's
     same = same_as_next(C[:T], V[:T], A, *W)
     run_lo, run_hi = data_runs(same, T)
     Sp_all[:, 0] = X
     Sp_by_t = np.swapaxes(Sp_all, 0, 1)  # view, time first
-    # scale_t: magnitude of what entered Sigma_{t|t-1}, so of its round-off
-    tr_all = np.empty((T + 1, G))
-    tr_all[0] = np.trace(X)
-    scale_all = np.empty((T + 1, G))
-    scale_all[0] = tr_all[0]
     Xs = np.empty((G, k, n))
-    Ch = np.empty((G, k, k))
-    info = np.empty(G, dtype=np.int64)
+    # per-step matrices as Python lists: indexing a list is much cheaper
+    Cl, CTl, Vl, Al, ATl = list(C), list(CT), list(V), list(A), list(AT)
+    Wl = list(np.swapaxes(W, 0, 1))
     t = 0
     while t <= T:
         Sp = Sp_all[:, t]
-        CSp = C[t] @ Sp
-        Sy = CSp @ CT[t] + V[t]
-        tol = INNOVATION_RTOL * (c2[t] * scale_all[t] + vnorm[t])
+        CSp = Cl[t] @ Sp
+        Sy = CSp @ CTl[t] + Vl[t]
+        failed = False
+        chols = []
         for g in range(G):
-            Ch[g], Xs[g], info[g] = dposv(Sy[g], CSp[g])
-        pivot = Ch.diagonal(axis1=1, axis2=2).min(axis=1)
-        singular = np.nonzero((info != 0) | (pivot * pivot <= tol))[0]
-        Xs[singular] = 0.0  # replaced below; keeps the batched product finite
-        L_all[:, t] = Xs.transpose(0, 2, 1)
-        St = Sp - CSp.transpose(0, 2, 1) @ Xs
-        for g in singular:
-            L_all[g, t], St[g] = _update_singular(Sp[g], C[t], V[t], tol[g])
+            chol, Xs[g], info = dposv(Sy[g], CSp[g])
+            chols.append((chol, info))
+            failed = failed or info != 0
+        if v_safe[t] and not failed:
+            St = Sp - CSp.transpose(0, 2, 1) @ Xs
+            L_all[:, t] = Xs.transpose(0, 2, 1)
+        else:
+            tol = tolerance(t)
+            singular = [g for g, (chol, info) in enumerate(chols)
+                        if info != 0 or chol.diagonal().min() ** 2 <= tol[g]]
+            Xs[singular] = 0.0  # replaced below; keeps the batched product finite
+            L_all[:, t] = Xs.transpose(0, 2, 1)
+            St = Sp - CSp.transpose(0, 2, 1) @ Xs
+            for g in singular:
+                L_all[g, t], St[g] = _update_singular(Sp[g], Cl[t], Vl[t], tol[g])
         S_all[:, t] = St
         if t == T:
             break
-        Snext = A[t] @ St @ AT[t] + W[:, t]
-        Snext = 0.5 * (Snext + Snext.transpose(0, 2, 1))
-        Sp_all[:, t + 1] = Snext
-        tr_all[t + 1] = Snext.trace(axis1=1, axis2=2)
-        scale_all[t + 1] = a2[t] * tr_all[t] + wnorm[:, t] + tr_all[t + 1]
-        lo, hi = run_lo[t], run_hi[t]
-        if shortcut and hi > t and t % CHECK_EVERY == 0:
-            # state_{t+1} == state_{t+1-p} with data equal from t+1-p on: steps repeat with period p
-            p = period(Sp_by_t, t + 1, range(-1, -min(MAX_PERIOD, t + 1 - lo) - 1, -1), scale_all)
-            if p:
+        Snext = Al[t] @ St @ ATl[t] + Wl[t]
+        Sp_all[:, t + 1] = 0.5 * (Snext + Snext.transpose(0, 2, 1))
+        if shortcut and t % CHECK_EVERY == 0 and run_hi[t] > t:
+            lo, hi = run_lo[t], run_hi[t]
+            # The input of step t+1 is (Sigma_{t+1|t}, Sigma_{t|t-1}) and data_{t+1}.  If it
+            # equals the input of step t+1-p, with the data constant from t-p on, every
+            # later step of the run repeats the one p steps earlier.
+            p = period(Sp_by_t, t + 1, range(-1, -min(MAX_PERIOD, t - lo) - 1, -1))
+            if p and np.array_equal(Sp_by_t[t], Sp_by_t[t - p]):
                 j = np.arange(t + 1, hi + 1)
                 src = j - p * ((j - t - 1) // p + 1)
                 S_all[:, j] = S_all[:, src]
                 L_all[:, j] = L_all[:, src]
                 Sp_by_t[j + 1] = Sp_by_t[src + 1]
-                scale_all[j + 1] = scale_all[src + 1]
-                tr_all[j + 1] = tr_all[src + 1]
                 t = hi
         t += 1
     S_all = 0.5 * (S_all + np.swapaxes(S_all, 2, 3))

@@ -60,22 +60,24 @@ def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
     run_lo, run_hi = data_runs(same, T)
     BT = np.ascontiguousarray(np.swapaxes(B, 1, 2))
     AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
+    # per-step matrices as Python lists: indexing a list is much cheaper
+    Al, Bl, ATl, BTl, Ql, Rl = list(A), list(B), list(AT), list(BT), list(Q), list(R)
     t = T - 1
     while t >= 0:
         P1 = P[t + 1]
-        P1A = P1 @ A[t]
-        BtPA = BT[t] @ P1A
-        S = R[t] + (BT[t] @ P1) @ B[t]
+        P1A = P1 @ Al[t]
+        BtPA = BTl[t] @ P1A
+        S = Rl[t] + (BTl[t] @ P1) @ Bl[t]
         # S is positive definite because R_t is; LAPACK posv keeps the per-step
         # overhead low (this loop is the sequential bottleneck).
         _, G, info = dposv(S, BtPA)
         if info != 0:
             raise SolverError(f"Riccati step t={t}: R_t + B_t' P_(t+1) B_t is not positive definite")
-        Pt = Q[t] + AT[t] @ P1A - BtPA.T @ G
+        Pt = Ql[t] + ATl[t] @ P1A - BtPA.T @ G
         Pt = 0.5 * (Pt + Pt.T)
         P[t] = Pt
-        lo = run_lo[t]
-        if shortcut and lo < t and t % CHECK_EVERY == 0:
+        if shortcut and t % CHECK_EVERY == 0 and run_lo[t] < t:
+            lo = run_lo[t]
             # P_t == P_{t+p} with data_t..data_{t+p-1} equal: P_s = P_{s+p} down to the run's start
             p = period(P, t, range(1, min(MAX_PERIOD, run_hi[t] - t + 1) + 1))
             if p:

@@ -56,7 +56,17 @@ def impulse_value(system: LQGSystem, i: int, tau: int) -> np.ndarray:
 
 
 def conditional_error_covariances(system: LQGSystem, forecast: Forecast) -> np.ndarray:
-    """Sigma_t = Cov(x_t | y_0..y_t, revealed portions) by dense Gaussian conditioning.
+    """Sigma_t = Cov(x_t | y_0..y_t, revealed portions) by dense Gaussian conditioning."""
+    return _conditioning(system, forecast)[0]
+
+
+def conditional_gains(system: LQGSystem, forecast: Forecast) -> list[np.ndarray]:
+    """G_t with E[e_t | eta_0..eta_t] = G_t [eta_0; ...; eta_t] (see below)."""
+    return _conditioning(system, forecast)[1]
+
+
+def _conditioning(system: LQGSystem, forecast: Forecast):
+    """Dense Gaussian conditioning of e_t on the purified outputs.
 
     x_t = (known part) + e_t with e_{t+1} = A_t e_t + tilde-w_t, e_0 = x_0, and the
     purified outputs eta_s = C_s e_s + v_s; the portions are independent of e.
@@ -74,6 +84,7 @@ def conditional_error_covariances(system: LQGSystem, forecast: Forecast) -> np.n
     E = np.zeros((n, nprim))
     E[:, :n] = np.eye(n)
     etas = []
+    gains = []
     out = np.zeros((T + 1, n, n))
     for t in range(T + 1):
         H = system.C[t] @ E
@@ -86,8 +97,9 @@ def conditional_error_covariances(system: LQGSystem, forecast: Forecast) -> np.n
         # least squares instead of an inverse: Syy may be singular (V = 0, ...)
         gain = np.linalg.lstsq(Syy, Sxy.T, rcond=1e-12)[0].T
         out[t] = Sxx - gain @ Sxy.T
+        gains.append(gain)
         if t < T:
             Enew = system.A[t] @ E
             Enew[:, n + t * n: n + (t + 1) * n] += np.eye(n)
             E = Enew
-    return 0.5 * (out + np.swapaxes(out, 1, 2))
+    return 0.5 * (out + np.swapaxes(out, 1, 2)), gains

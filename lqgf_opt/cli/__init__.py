@@ -55,6 +55,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return error("interrupted")
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
