@@ -345,6 +345,23 @@ class StackedStructure:
         width = int(width)
         return np.asarray(z[off: off + rows * width]).reshape(width, rows).T
 
+    def x_index(self, t: int) -> np.ndarray:
+        """Positions in z of the response of x_t, shape (n, Z); -1 where structurally zero.
+
+        ``z[x_index(t)[:, c]]`` is the response of x_t to global column c.
+        A constraint on the state response (e.g. a chance constraint
+        ``||Phi_x,t' a|| <= beta``) is built on these positions.
+        """
+        p = self.posX[t]
+        idx = self.offX[t] + p[None, :] * self.n + np.arange(self.n)[:, None]
+        return np.where(p[None, :] >= 0, idx, -1)
+
+    def u_index(self, t: int) -> np.ndarray:
+        """Positions in z of the response of u_t, shape (m, Z); -1 where structurally zero."""
+        p = self.posU[t]
+        idx = self.offU[t] + p[None, :] * self.m + np.arange(self.m)[:, None]
+        return np.where(p[None, :] >= 0, idx, -1)
+
     def responses(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dense response matrices over all global columns.
 
@@ -354,16 +371,9 @@ class StackedStructure:
             Response of x_t to every zeta column (zero where structurally zero).
         Phi_u : ndarray, shape (T, m, Z)
         """
-        T, n, m, Z = self.T, self.n, self.m, self.n_columns
-        Phi_x = np.zeros((T + 1, n, Z))
-        Phi_u = np.zeros((T, m, Z))
-        z = np.asarray(z, dtype=float)
-        tx, cx = np.nonzero(self.posX >= 0)
-        idx = self.offX[tx, None] + self.posX[tx, cx, None] * n + np.arange(n)
-        Phi_x[tx, :, cx] = z[idx]
-        tu, cu = np.nonzero(self.posU >= 0)
-        idx = self.offU[tu, None] + self.posU[tu, cu, None] * m + np.arange(m)
-        Phi_u[tu, :, cu] = z[idx]
+        z = np.concatenate([np.asarray(z, dtype=float).ravel(), [0.0]])  # z[-1] = 0
+        Phi_x = np.stack([z[self.x_index(t)] for t in range(self.T + 1)])
+        Phi_u = np.stack([z[self.u_index(t)] for t in range(self.T)])
         return Phi_x, Phi_u
 
     def group_gram(self, Phi_x: np.ndarray, Phi_u: np.ndarray, groups: np.ndarray) -> list[np.ndarray]:

@@ -1,0 +1,322 @@
+"""The stacked program in CasADi, solved by Clarabel and by a bundled CasADi QP solver.
+
+This is a second modelling layer.  It shares only the *layout* of
+:mod:`.structure` (which columns live in which slab, where the slabs sit in
+z) and rebuilds every coefficient itself, as CasADi SX matrix algebra on the
+slabs::
+
+    X_t - A_{t-1} X_{t-1} S^x_t - B_{t-1} U_{t-1} S^u_t - E_t = 0
+    Lam_t - Lam_t Shift(A)_t - Y_t blkdiag(C_0..C_t)      = 0
+    U_t[:, :nlink] - Lam_t Gblk^e_t - Y_t Gblk^v_t         = 0
+    f = sum_t ||Q_t^{1/2} X_t||_F^2 + ||R_t^{1/2} U_t||_F^2
+
+(S: 0/1 column selections, Shift(A)_t: block (s+1, s) = A_s, Gblk: covariance
+square roots placed by group).  The QP data are extracted once, sparsely, by
+CasADi's AD (Jacobian of the constraints, Hessian of f) and then solved
+
+* by Clarabel through its own Python API (:func:`.clarabel_qp.solve_qp`), and
+* by a QP plugin bundled with the pip casadi wheel, PIQP by default (a sparse
+  proximal interior-point method).  ``superscs`` is refused (it has reported
+  success on wrong answers) and so is ``ipqp`` (it reported success with a
+  NaN solution on the scalar example in our trials).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..exceptions import SolverError, ValidationError, missing_dependency
+from .clarabel_qp import solve_qp
+from .result import StackedResult, check_solution, make_result, residuals
+from .structure import NOISE, StackedStructure, psd_factor
+
+__all__ = [
+    "CasadiQP", "QP_SOLVERS", "build_casadi", "check_solver_name", "compare_with_structure",
+    "solve_casadi",
+]
+
+#: Bundled CasADi QP plugins accepted here, with tight tolerances.  PIQP is the
+#: default: sparse, interior point, accurate to ~1e-13 on the robot example.
+QP_SOLVERS: dict[str, dict[str, Any]] = {
+    "piqp": {"piqp": {"eps_abs": 1e-12, "eps_rel": 1e-12,
+                      "eps_duality_gap_abs": 1e-12, "eps_duality_gap_rel": 1e-12}},
+    "osqp": {"osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "polish": True,
+                      "max_iter": 200000, "verbose": False}},
+    "proxqp": {"proxqp": {"eps_abs": 1e-12, "eps_rel": 0.0, "backend": "sparse"}},
+    "qrqp": {"constr_viol_tol": 1e-12, "dual_inf_tol": 1e-12, "print_iter": False,
+             "print_header": False, "print_info": False},
+}
+_REFUSED = {
+    "superscs": "superscs has been seen to report success on a wrong answer",
+    "ipqp": "ipqp reported success with a NaN solution in our trials",
+}
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError:
+        raise missing_dependency("casadi", "casadi") from None
+    return casadi
+
+
+def _dm(ca, M) -> Any:
+    """scipy / numpy matrix -> CasADi DM with the same sparsity."""
+    M = sp.csc_matrix(M)
+    M.sort_indices()
+    spars = ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist())
+    return ca.DM(spars, M.data.tolist())
+
+
+def _to_scipy(D) -> sp.csc_matrix:
+    return sp.csc_matrix(D.sparse())
+
+
+@dataclass(frozen=True, eq=False)
+class CasadiQP:
+    """QP data of the stacked program as extracted by CasADi.
+
+    ``minimise 1/2 z' Hess z  s.t.  A z = b`` (``Hess = 2 H``).
+
+    Attributes
+    ----------
+    Hess : scipy.sparse.csc_matrix, shape (nz, nz)
+    A : scipy.sparse.csc_matrix, shape (neq, nz)
+    b : ndarray, shape (neq,)
+    build_s : float
+        Expression building, AD and evaluation, in seconds.
+    timings : dict
+    """
+
+    Hess: sp.csc_matrix
+    A: sp.csc_matrix
+    b: np.ndarray
+    build_s: float
+    timings: dict
+
+
+def build_casadi(st: StackedStructure) -> CasadiQP:
+    """Build the program as CasADi SX expressions and extract its QP data.
+
+    Parameters
+    ----------
+    st : StackedStructure
+
+    Returns
+    -------
+    CasadiQP
+
+    Raises
+    ------
+    MissingDependencyError
+        casadi is missing (``pip install 'lqgf-opt[casadi]'``).
+    """
+    ca = _casadi()
+    sysm = st.system
+    T, n, m, k = st.T, st.n, st.m, st.k
+    t0 = time.perf_counter()
+    z = ca.SX.sym("z", st.nz)
+
+    def slab(off, rows, width):
+        off, width = int(off), int(width)
+        return ca.reshape(z[off: off + rows * width], rows, width)
+
+    cons = []
+    resid = []
+    Xprev = Uprev = None
+    for t in range(T + 1):
+        Wx = int(st.Wx[t])
+        Xt = slab(st.offX[t], n, Wx)
+        cols = np.nonzero(st.posX[t] >= 0)[0]
+        E = st.Gx[:, cols] * (st.col_entry[cols] == t)[None, :]
+        expr = Xt - _dm(ca, E)
+        if t >= 1:
+            prev = np.nonzero(st.posX[t - 1] >= 0)[0]
+            Sx = sp.csc_matrix((np.ones(prev.size), (st.posX[t - 1, prev], st.posX[t, prev])),
+                               shape=(int(st.Wx[t - 1]), Wx))
+            ucol = np.nonzero(st.posU[t - 1] >= 0)[0]
+            Su = sp.csc_matrix((np.ones(ucol.size), (st.posU[t - 1, ucol], st.posX[t, ucol])),
+                               shape=(int(st.Wu[t - 1]), Wx))
+            expr = (expr - ca.mtimes([_dm(ca, sysm.A[t - 1]), Xprev, _dm(ca, Sx)])
+                    - ca.mtimes([_dm(ca, sysm.B[t - 1]), Uprev, _dm(ca, Su)]))
+        cons.append(ca.vec(expr))
+        Fq = psd_factor(sysm.Q[t]).T
+        if Fq.shape[0]:
+            resid.append(ca.vec(ca.mtimes(_dm(ca, Fq), Xt)))
+        if t == T:
+            break
+        Wu = int(st.Wu[t])
+        Ut = slab(st.offU[t], m, Wu)
+        Lt = slab(st.offL[t], m, n * (t + 1))
+        Yt = slab(st.offY[t], m, k * (t + 1))
+        # purified outputs: Lam_{t,s} = Lam_{t,s+1} A_s + Y_{t,s} C_s
+        shift = sp.lil_matrix((n * (t + 1), n * (t + 1)))
+        for s in range(t):
+            shift[(s + 1) * n:(s + 2) * n, s * n:(s + 1) * n] = sysm.A[s]
+        blkC = sp.block_diag([sysm.C[s] for s in range(t + 1)])
+        cons.append(ca.vec(Lt - ca.mtimes(Lt, _dm(ca, shift)) - ca.mtimes(Yt, _dm(ca, blkC))))
+        # policy on the noise groups: U = Lam G (init, unforecast), U = Y G (noise)
+        nl = int(st.nlink[t])
+        link = np.nonzero((st.posU[t] >= 0) & (st.posU[t] < nl))[0]
+        grp = st.col_group[link]
+        Ge = sp.lil_matrix((n * (t + 1), nl))
+        Gv = sp.lil_matrix((k * (t + 1), nl))
+        for c, g in zip(link.tolist(), grp.tolist()):
+            s, p = int(st.group_ref[g]), int(st.posU[t, c])
+            if st.group_kind[g] == NOISE:
+                Gv[s * k:(s + 1) * k, p] = st.Gv[:, c][:, None]
+            else:
+                Ge[s * n:(s + 1) * n, p] = st.Gx[:, c][:, None]
+        cons.append(ca.vec(Ut[:, :nl] - ca.mtimes(Lt, _dm(ca, Ge)) - ca.mtimes(Yt, _dm(ca, Gv))))
+        Fr = psd_factor(sysm.R[t]).T
+        resid.append(ca.vec(ca.mtimes(_dm(ca, Fr), Ut)))
+        Xprev, Uprev = Xt, Ut
+    g = ca.vertcat(*cons)
+    r = ca.vertcat(*resid)
+    f = ca.sumsqr(r)
+    t1 = time.perf_counter()
+    hess, _ = ca.hessian(f, z)
+    fun = ca.Function("stacked_qp", [z], [ca.jacobian(g, z), g, hess])
+    t2 = time.perf_counter()
+    Aj, g0, Hh = fun(ca.DM.zeros(st.nz))
+    A = _to_scipy(Aj)
+    Hess = _to_scipy(Hh)
+    b = -np.asarray(g0, dtype=float).ravel()
+    t3 = time.perf_counter()
+    return CasadiQP(Hess=Hess, A=A, b=b, build_s=t3 - t0,
+                    timings={"expressions_s": t1 - t0, "ad_s": t2 - t1, "evaluate_s": t3 - t2})
+
+
+def compare_with_structure(st: StackedStructure, qp: CasadiQP) -> dict[str, float]:
+    """Largest entrywise differences between CasADi's QP data and :mod:`.structure`'s.
+
+    Returns
+    -------
+    dict
+        ``A``, ``b``, ``H``: max |difference| divided by the max |entry|.
+    """
+    A, b = st.equality()
+    H = st.objective()
+
+    def rel(x, y):
+        d = abs(sp.csc_matrix(x) - sp.csc_matrix(y))
+        scale = max(abs(sp.csc_matrix(y)).max(), np.finfo(float).tiny)
+        return float(d.max() / scale) if d.nnz else 0.0
+
+    bscale = max(np.max(np.abs(b), initial=0.0), np.finfo(float).tiny)
+    return {
+        "A": rel(qp.A, A),
+        "b": float(np.max(np.abs(qp.b - b), initial=0.0) / bscale),
+        "H": rel(0.5 * qp.Hess, H),
+    }
+
+
+def check_solver_name(name: str) -> None:
+    """Raise :class:`ValidationError` unless ``name`` is "clarabel" or in :data:`QP_SOLVERS`."""
+    if name == "clarabel":
+        return
+    if name in _REFUSED:
+        raise ValidationError(f"qp_solver {name!r} is refused: {_REFUSED[name]}")
+    if name not in QP_SOLVERS:
+        raise ValidationError(
+            f"qp_solver: must be 'clarabel' or one of {sorted(QP_SOLVERS)}, found {name!r}"
+        )
+
+
+def _solve_bundled(ca, qp: CasadiQP, name: str, options: dict | None):
+    check_solver_name(name)
+    if not ca.has_conic(name):
+        raise SolverError(f"casadi/{name}: the CasADi plugin {name!r} is not available in this casadi build")
+    opts = {**QP_SOLVERS[name], **(options or {}), "error_on_fail": False}
+    H = _dm(ca, qp.Hess)
+    A = _dm(ca, qp.A)
+    b = ca.DM(qp.b)
+    t0 = time.perf_counter()
+    solver = ca.conic("stacked", name, {"h": H.sparsity(), "a": A.sparsity()}, opts)
+    out = solver(h=H, g=ca.DM.zeros(qp.A.shape[1]), a=A, lba=b, uba=b)
+    solve_s = time.perf_counter() - t0
+    stats = solver.stats()
+    status = str(stats.get("return_status", "unknown"))
+    if not stats.get("success", False):
+        raise SolverError(f"casadi/{name}: the QP solver failed with status {status!r}")
+    x = check_solution(np.asarray(out["x"]), f"casadi/{name}")
+    y = np.asarray(out["lam_a"], dtype=float).ravel()
+    iters = stats.get("iter_count", stats.get("n_iter", 0))
+    return x, y, status, solve_s, int(iters or 0)
+
+
+def solve_casadi(
+    st: StackedStructure,
+    solvers: Sequence[str] = ("clarabel", "piqp"),
+    *,
+    qp_options: dict | None = None,
+    clarabel_settings: Any = None,
+    qp: CasadiQP | None = None,
+) -> list[StackedResult]:
+    """Build the program in CasADi once and solve it with each solver.
+
+    Parameters
+    ----------
+    st : StackedStructure
+    solvers : sequence of str
+        ``"clarabel"`` (Clarabel's own API on CasADi's matrices) and/or one
+        of :data:`QP_SOLVERS` (a bundled CasADi plugin).
+    qp_options : dict, optional
+        Extra options for the CasADi plugin (merged over the tight defaults).
+    clarabel_settings : clarabel.DefaultSettings, optional
+    qp : CasadiQP, optional
+        QP data from :func:`build_casadi` of the same structure, to reuse.
+
+    Returns
+    -------
+    list of StackedResult
+        One per solver, ``backend="casadi"``.
+
+    Raises
+    ------
+    SolverError
+        A solver's status is not a success status; the message names it.
+    ValidationError
+        An unknown or refused solver name.
+    MissingDependencyError
+        casadi (or clarabel) is missing.
+
+    Examples
+    --------
+    >>> from lqgf_opt import load_problem
+    >>> from lqgf_opt.stacked import build_structure
+    >>> res = solve_casadi(build_structure(load_problem("examples/scalar_R1.json")))  # doctest: +SKIP
+    >>> [r.label for r in res]  # doctest: +SKIP
+    ['casadi/clarabel', 'casadi/piqp']
+    """
+    ca = _casadi()
+    for name in solvers:
+        check_solver_name(name)
+    if qp is None:
+        qp = build_casadi(st)
+    H = 0.5 * qp.Hess
+    results = []
+    for name in solvers:
+        if name == "clarabel":
+            out = solve_qp(qp.Hess, np.zeros(st.nz), qp.A, qp.b, [("zero", qp.A.shape[0])],
+                           settings=clarabel_settings, label="casadi/clarabel")
+            res = residuals(qp.A, qp.b, H, out.x, out.y)
+            res.update({f"solver_{k}": v for k, v in out.info.items()})
+            results.append(make_result(
+                st, out.x, backend="casadi", solver="clarabel", status=out.status,
+                build_s=qp.build_s, solve_s=out.solve_s, iterations=out.iterations,
+                residuals=res, stats=dict(qp.timings),
+            ))
+        else:
+            x, y, status, solve_s, iters = _solve_bundled(ca, qp, name, qp_options)
+            results.append(make_result(
+                st, x, backend="casadi", solver=name, status=status,
+                build_s=qp.build_s, solve_s=solve_s, iterations=iters,
+                residuals=residuals(qp.A, qp.b, H, x, y), stats=dict(qp.timings),
+            ))
+    return results

@@ -1,0 +1,110 @@
+"""The stacked program in CVXPY, solved by Clarabel.
+
+CVXPY is handed three big sparse objects from :mod:`.structure`: one stacked
+variable ``z``, the objective ``z' H z`` (``H`` block diagonal PSD, wrapped
+with ``psd_wrap`` so CVXPY passes it to Clarabel as the quadratic term instead
+of introducing auxiliary variables) and the equalities ``A_eq z == b_eq``.  A
+later constraint on the responses is one more CVXPY constraint on ``z``
+(see :meth:`StackedStructure.x_index` / :meth:`StackedStructure.u_index`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..exceptions import SolverError, missing_dependency
+from .clarabel_qp import CLARABEL_TOLERANCES
+from .result import StackedResult, check_solution, make_result, residuals
+from .structure import StackedStructure
+
+__all__ = ["solve_cvxpy"]
+
+
+def _cvxpy():
+    try:
+        import cvxpy as cp
+    except ImportError:
+        raise missing_dependency("cvxpy", "cvxpy") from None
+    try:
+        import clarabel  # noqa: F401
+    except ImportError:
+        raise missing_dependency("clarabel", "cvxpy") from None
+    if "CLARABEL" not in cp.installed_solvers():
+        raise missing_dependency("clarabel", "cvxpy")
+    return cp
+
+
+def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None = None) -> StackedResult:
+    """Build the program in CVXPY and solve it with Clarabel.
+
+    Parameters
+    ----------
+    st : StackedStructure
+        From :func:`lqgf_opt.stacked.build_structure`.
+    solver_options : dict, optional
+        Clarabel settings passed through CVXPY; defaults to
+        :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_TOLERANCES`.
+
+    Returns
+    -------
+    StackedResult
+        ``backend="cvxpy"``, ``solver="clarabel"``.
+
+    Raises
+    ------
+    SolverError
+        CVXPY's status is anything but ``optimal`` (``optimal_inaccurate``
+        included); the message names the status.
+    MissingDependencyError
+        cvxpy or clarabel is missing (``pip install 'lqgf-opt[cvxpy]'``).
+
+    Examples
+    --------
+    >>> from lqgf_opt import load_problem
+    >>> from lqgf_opt.stacked import build_structure
+    >>> res = solve_cvxpy(build_structure(load_problem("examples/scalar_R1.json")))  # doctest: +SKIP
+    >>> res.status  # doctest: +SKIP
+    'optimal'
+    """
+    cp = _cvxpy()
+    t0 = time.perf_counter()
+    A, b = st.equality()
+    H = st.objective()
+    t_struct = time.perf_counter() - t0
+    z = cp.Variable(st.nz, name="z")
+    eq = A @ z == b
+    prob = cp.Problem(cp.Minimize(cp.quad_form(z, cp.psd_wrap(H))), [eq])
+    opts = {**CLARABEL_TOLERANCES, **(solver_options or {})}
+    t1 = time.perf_counter()
+    try:
+        prob.solve(solver=cp.CLARABEL, **opts)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"cvxpy/clarabel: the solver failed ({exc})") from None
+    t2 = time.perf_counter()
+    compile_s = float(getattr(prob, "compilation_time", 0.0) or 0.0)
+    if prob.status != cp.OPTIMAL:
+        raise SolverError(
+            f"cvxpy/clarabel: CVXPY status {prob.status!r} (only {cp.OPTIMAL!r} is accepted)"
+        )
+    zval = check_solution(z.value, "cvxpy/clarabel")
+    y = eq.dual_value
+    res = residuals(A, b, H, zval, None if y is None else np.asarray(y))
+    # Clarabel's own residuals: CVXPY keeps the solver object in its cache
+    solver_obj = getattr(prob, "_solver_cache", {}).get("CLARABEL")
+    iterations = int(prob.solver_stats.num_iters or 0)
+    if solver_obj is not None and hasattr(solver_obj, "get_info"):
+        info = solver_obj.get_info()
+        res.update(solver_res_primal=float(info.res_primal), solver_res_dual=float(info.res_dual),
+                   solver_gap_abs=float(info.gap_abs), solver_gap_rel=float(info.gap_rel))
+        if str(info.status) != "Solved":
+            raise SolverError(f"cvxpy/clarabel: Clarabel status {str(info.status)!r} behind CVXPY's 'optimal'")
+    return make_result(
+        st, zval, backend="cvxpy", solver="clarabel", status=str(prob.status),
+        build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
+        iterations=iterations, residuals=res,
+        stats={"assembly_s": t_struct, "compile_s": compile_s,
+               "clarabel_solve_s": float(prob.solver_stats.solve_time or 0.0)},
+    )
