@@ -273,6 +273,8 @@ def _n0_check(name: str, N0: np.ndarray | None, ref: np.ndarray, P: np.ndarray, 
         return Check.upper(name, 0.0, tol, "no portions declared")
     if N0 is None:
         return Check.upper(name, None, tol, "no N0 from this side")
+    if np.shape(N0) != np.shape(ref):
+        return Check.upper(name, None, tol, f"{len(ref)} N0 matrices for {fc.K} declared portions")
     floors = _N0_FLOOR * np.linalg.norm(P[fc.t + 1], axis=(1, 2))
     errs = np.array([_rel(N0[j], ref[j], floors[j]) for j in range(fc.K)])
     j = int(np.argmax(errs))

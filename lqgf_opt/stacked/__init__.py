@@ -60,8 +60,7 @@ def solve_stacked(
     solver : str
         With ``backend="casadi"``: ``"clarabel"`` (Clarabel's own API on the
         matrices CasADi extracted) or a bundled CasADi QP plugin from
-        :data:`lqgf_opt.stacked.casadi_backend.QP_SOLVERS` (default plugin
-        ``"piqp"``).
+        :data:`lqgf_opt.stacked.casadi_backend.QP_SOLVERS`, e.g. ``"piqp"``.
     probes : bool
         Add probe columns so that the result carries full N_0 matrices and
         the program's own P_t (about 1.8x the unknowns on the robot example).
@@ -86,9 +85,9 @@ def solve_stacked(
     --------
     >>> from lqgf_opt import LQGSystem, Forecast
     >>> sysm = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=5)
-    >>> res = solve_stacked(sysm, Forecast.preview(1, horizon=5, H=2))  # doctest: +SKIP
-    >>> res.status  # doctest: +SKIP
-    'optimal'
+    >>> res = solve_stacked(sysm, Forecast.preview(1, horizon=5, H=2))
+    >>> res.status, res.label
+    ('optimal', 'cvxpy/clarabel')
     """
     if backend not in BACKENDS:
         raise ValidationError(f"backend: must be one of {list(BACKENDS)}, found {backend!r}")
@@ -104,6 +103,6 @@ def solve_stacked(
     if solver == "clarabel":
         from .clarabel_qp import clarabel_settings
 
-        settings = clarabel_settings(**(options or {}))
+        settings = clarabel_settings(extra="casadi", **(options or {}))
         return solve_casadi(st, ("clarabel",), clarabel_settings=settings)[0]
     return solve_casadi(st, (solver,), qp_options=options)[0]

@@ -232,7 +232,14 @@ def _solve_bundled(ca, qp: CasadiQP, name: str, options: dict | None):
     check_solver_name(name)
     if not ca.has_conic(name):
         raise SolverError(f"casadi/{name}: the CasADi plugin {name!r} is not available in this casadi build")
-    opts = {**QP_SOLVERS[name], **(options or {}), "error_on_fail": False}
+    opts = {key: (dict(val) if isinstance(val, dict) else val) for key, val in QP_SOLVERS[name].items()}
+    for key, val in (options or {}).items():
+        # plugin-specific dicts are merged, so one option does not drop the tolerances
+        if isinstance(val, dict) and isinstance(opts.get(key), dict):
+            opts[key].update(val)
+        else:
+            opts[key] = val
+    opts["error_on_fail"] = False
     H = _dm(ca, qp.Hess)
     A = _dm(ca, qp.A)
     b = ca.DM(qp.b)
@@ -304,7 +311,7 @@ def solve_casadi(
     for name in solvers:
         if name == "clarabel":
             out = solve_qp(qp.Hess, np.zeros(st.nz), qp.A, qp.b, [("zero", qp.A.shape[0])],
-                           settings=clarabel_settings, label="casadi/clarabel")
+                           settings=clarabel_settings, label="casadi/clarabel", extra="casadi")
             res = residuals(qp.A, qp.b, H, out.x, out.y)
             res.update({f"solver_{k}": v for k, v in out.info.items()})
             results.append(make_result(

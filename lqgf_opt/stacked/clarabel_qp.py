@@ -38,19 +38,21 @@ CLARABEL_TOLERANCES = {
 _CONES = ("zero", "nonneg", "soc")
 
 
-def _clarabel():
+def _clarabel(extra: str):
     try:
         import clarabel
     except ImportError:
-        raise missing_dependency("clarabel", "cvxpy") from None
+        raise missing_dependency("clarabel", extra) from None
     return clarabel
 
 
-def clarabel_settings(**overrides: Any):
+def clarabel_settings(*, extra: str = "cvxpy", **overrides: Any):
     """Clarabel settings with :data:`CLARABEL_TOLERANCES` and ``verbose=False``.
 
     Parameters
     ----------
+    extra : str
+        The lqgf-opt extra named if clarabel is missing ("cvxpy" or "casadi").
     **overrides
         Any ``clarabel.DefaultSettings`` attribute.
 
@@ -65,7 +67,7 @@ def clarabel_settings(**overrides: Any):
     ValidationError
         An unknown setting.
     """
-    clarabel = _clarabel()
+    clarabel = _clarabel(extra)
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     for key, val in {**CLARABEL_TOLERANCES, **overrides}.items():
@@ -110,6 +112,7 @@ def solve_qp(
     *,
     settings: Any = None,
     label: str = "clarabel",
+    extra: str = "cvxpy",
 ) -> ClarabelOutcome:
     """Solve a conic QP with Clarabel and insist on status ``Solved``.
 
@@ -126,6 +129,8 @@ def solve_qp(
         Default :func:`clarabel_settings()`.
     label : str
         Prefix of error messages.
+    extra : str
+        The lqgf-opt extra named if clarabel is missing.
 
     Returns
     -------
@@ -149,7 +154,7 @@ def solve_qp(
     >>> out.status, np.round(out.x, 6).tolist()
     ('Solved', [0.5, 0.5])
     """
-    clarabel = _clarabel()
+    clarabel = _clarabel(extra)
     P = sp.csc_matrix(sp.triu(sp.csc_matrix(P)))
     A = sp.csc_matrix(A)
     q = np.asarray(q, dtype=float).ravel()
@@ -174,7 +179,7 @@ def solve_qp(
             objs.append(clarabel.SecondOrderConeT(dim))
     if total != nc:
         raise ValidationError(f"{label}: cone dimensions add up to {total}, A has {nc} rows")
-    settings = clarabel_settings() if settings is None else settings
+    settings = clarabel_settings(extra=extra) if settings is None else settings
     t0 = time.perf_counter()
     solver = clarabel.DefaultSolver(P, q, A, b, objs, settings)
     sol = solver.solve()

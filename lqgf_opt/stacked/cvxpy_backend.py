@@ -11,6 +11,7 @@ later constraint on the responses is one more CVXPY constraint on ``z``
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -80,7 +81,10 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     opts = {**CLARABEL_TOLERANCES, **(solver_options or {})}
     t1 = time.perf_counter()
     try:
-        prob.solve(solver=cp.CLARABEL, **opts)
+        with warnings.catch_warnings():
+            # CVXPY warns on an inaccurate solve; that status is raised below
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            prob.solve(solver=cp.CLARABEL, **opts)
     except cp.error.SolverError as exc:
         raise SolverError(f"cvxpy/clarabel: the solver failed ({exc})") from None
     t2 = time.perf_counter()

@@ -128,11 +128,6 @@ def psd_factor(M: np.ndarray, rtol: float = SQRT_RTOL) -> np.ndarray:
     return U * np.sqrt(lam)
 
 
-def _weight_factor(M: np.ndarray) -> np.ndarray:
-    """``F`` (r x n) with ``F' F = M`` for a PSD weight (used for ||M^{1/2} x||^2)."""
-    return psd_factor(M).T
-
-
 @dataclass(frozen=True, eq=False)
 class StackedStructure:
     """Index bookkeeping of the stacked program (see the module docstring).
@@ -289,39 +284,6 @@ class StackedStructure:
         if "H" not in self._cache:
             self._cache["H"] = _assemble_weight(self, self.system.Q, self.system.R)
         return self._cache["H"]
-
-    def objective_factor(self) -> sp.csr_matrix:
-        """``D`` with ``D' D = objective()``: ``I_W kron Q_t^{1/2}`` and ``I_W kron R_t^{1/2}``.
-
-        Returns
-        -------
-        scipy.sparse.csr_matrix, shape (nrows, nz)
-        """
-        if "D" not in self._cache:
-            sysm = self.system
-            Qf = [_weight_factor(q) for q in sysm.Q]
-            Rf = [_weight_factor(r) for r in sysm.R]
-            self._cache["D"] = _assemble_factor(self, Qf, Rf)
-        return self._cache["D"]
-
-    def probe_mask(self) -> np.ndarray:
-        """Boolean mask over z: entries that belong to probe columns."""
-        mask = np.zeros(self.nz, dtype=bool)
-        probe_cols = np.arange(self.n_primitive, self.n_columns)
-        if probe_cols.size == 0:
-            return mask
-        n, m = self.n, self.m
-        for t in range(self.T + 1):
-            p = self.posX[t, probe_cols]
-            p = p[p >= 0]
-            idx = self.offX[t] + p[:, None] * n + np.arange(n)
-            mask[idx.ravel()] = True
-            if t < self.T:
-                p = self.posU[t, probe_cols]
-                p = p[p >= 0]
-                idx = self.offU[t] + p[:, None] * m + np.arange(m)
-                mask[idx.ravel()] = True
-        return mask
 
     # ------------------------------------------------------------------ slab views
     def slab(self, z: np.ndarray, which: str, t: int) -> np.ndarray:
@@ -683,35 +645,3 @@ def _assemble_weight(st: StackedStructure, Q: np.ndarray, R: np.ndarray) -> sp.c
     trip.add(base[:, None, None] + am[None, :, None], base[:, None, None] + am[None, None, :], R[tu])
     H = trip.matrix((st.nz, st.nz))
     return ((H + H.T) * 0.5).tocsc()
-
-
-def _assemble_factor(st: StackedStructure, Qf: list, Rf: list) -> sp.csr_matrix:
-    """Rows Q_t^{1/2} x and R_t^{1/2} u for every column of every slab."""
-    rows_l, cols_l, vals_l = [], [], []
-    n, m = st.n, st.m
-    row0 = 0
-    for t in range(st.T + 1):
-        F = Qf[t]
-        W = int(st.Wx[t])
-        if F.shape[0] and W:
-            blk = sp.kron(sp.identity(W, format="csr"), sp.csr_matrix(F), format="coo")
-            rows_l.append(blk.row + row0)
-            cols_l.append(blk.col + st.offX[t])
-            vals_l.append(blk.data)
-            row0 += blk.shape[0]
-        if t < st.T:
-            F = Rf[t]
-            W = int(st.Wu[t])
-            if W:
-                blk = sp.kron(sp.identity(W, format="csr"), sp.csr_matrix(F), format="coo")
-                rows_l.append(blk.row + row0)
-                cols_l.append(blk.col + st.offU[t])
-                vals_l.append(blk.data)
-                row0 += blk.shape[0]
-    if not rows_l:
-        return sp.csr_matrix((1, st.nz))
-    D = sp.csr_matrix(
-        (np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
-        shape=(max(row0, 1), st.nz),
-    )
-    return D
