@@ -193,8 +193,12 @@ def exact_cost(source: "Problem | Solution", policy: "str | LinearPolicy" = "opt
 
     Examples
     --------
-    >>> from lqgf_opt import load_problem
-    >>> exact_cost(load_problem("examples/scalar_R1.json"), "classical").total  # doctest: +SKIP
+    >>> from lqgf_opt import LQGSystem, Forecast, Problem, solve
+    >>> prob = Problem(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=20),
+    ...                Forecast.window(1, horizon=20, H=20, gamma=0.5, alpha=1.0))
+    >>> sol = solve(prob)
+    >>> abs(exact_cost(sol, "classical").total - sol.cost.classical) < 1e-10 * sol.cost.classical
+    True
     """
     from .policies import check_linear_policy
 
@@ -236,9 +240,13 @@ def evaluate_policies(
 
     Examples
     --------
-    >>> from lqgf_opt import load_problem
-    >>> costs = evaluate_policies(load_problem("examples/robot.json"))  # doctest: +SKIP
-    >>> costs["earliest"].total <= costs["optimal"].total <= costs["classical"].total  # doctest: +SKIP
+    >>> from lqgf_opt import LQGSystem, Forecast, Problem
+    >>> prob = Problem(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=10),
+    ...                Forecast.window(1, horizon=10, H=2, gamma=0.5, alpha=1.0))
+    >>> costs = evaluate_policies(prob)
+    >>> list(costs)
+    ['optimal', 'classical', 'filter-only', 'truncated-1', 'truncated-2', 'earliest']
+    >>> costs["earliest"].total <= costs["optimal"].total <= costs["classical"].total
     True
     """
     sol = _solution(source)
@@ -308,9 +316,13 @@ def forecast_value(source: "Problem | Solution") -> ForecastValue:
 
     Examples
     --------
-    >>> from lqgf_opt import load_problem
-    >>> v = forecast_value(load_problem("examples/robot.json"))  # doctest: +SKIP
-    >>> abs(v.value - (v.value_filter + v.value_feedforward)) < 1e-9 * v.classical  # doctest: +SKIP
+    >>> from lqgf_opt import LQGSystem, Forecast, Problem
+    >>> prob = Problem(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=10),
+    ...                Forecast.window(1, horizon=10, H=2, gamma=0.5, alpha=1.0))
+    >>> v = forecast_value(prob)
+    >>> sorted(v.value_by_depth)
+    [1, 2]
+    >>> abs(v.value - (v.value_filter + v.value_feedforward)) < 1e-12 * v.classical
     True
     """
     sol = _solution(source)

@@ -24,11 +24,13 @@ combined in block order with exactly rounded sums (:func:`math.fsum`), so the
 chunk size and the number of worker processes change no bit of the result.
 The last block is simulated in full; trajectories beyond N are discarded.
 
-Two execution paths run the same plant: the generic one calls any
-:class:`lqgf_opt.Policy` with arrays of shape (batch, .); the fast one runs a
-:class:`~lqgf_opt.policies.LinearPolicy` directly on the block layout and is
-used for built-in names and LinearPolicy objects (``fast=True``).  Both give
-the same inputs to round-off (tested).
+Two execution paths draw the same numbers in the same order: the generic one
+calls any :class:`lqgf_opt.Policy` with arrays of shape (batch, .); the fast
+one fuses a :class:`~lqgf_opt.policies.LinearPolicy` and the plant into two
+small matrix products per step on the block layout and is used for built-in
+names and LinearPolicy objects (``fast=True``).  Both give the same inputs to
+round-off (tested).  The speed is bound by normal random-number generation
+(about 3/4 of the time; see benchmarks/bench_montecarlo.py).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .exceptions import DimensionError, ValidationError, missing_dependency
+from .exceptions import DimensionError, LqgfError, ValidationError, missing_dependency
 from .forecast import Forecast
 from .policies import LinearPolicy, check_linear_policy, parse_policy_name, resolve_policy, reveal_schedule_of
 from .system import LQGSystem
@@ -58,8 +60,12 @@ __all__ = ["BLOCK", "MonteCarloResult", "Trajectories", "simulate", "psd_factor"
 #: changes the numbers drawn for a given seed.
 BLOCK = 512
 
-#: Default memory budget of one chunk's arrays, in bytes.
-CHUNK_BYTES = 24 * 2**20
+#: Default memory budget of one chunk's arrays, in bytes (approximate).
+CHUNK_BYTES = 8 * 2**20
+
+#: Default upper bound on the blocks of one chunk (larger chunks gain nothing, see
+#: benchmarks/bench_montecarlo.py).
+MAX_CHUNK_BLOCKS = 16
 
 #: Runs of at least this many trajectory-steps show a progress bar on a terminal.
 PROGRESS_MIN_STEPS = 5_000_000
@@ -142,18 +148,33 @@ class MonteCarloResult:
     trajectories: Trajectories | None = field(default=None)
 
     def z_score(self, value: float) -> float:
-        """(mean - value) / stderr."""
-        return (self.mean - float(value)) / self.stderr
+        """(mean - value) / stderr (nan for N = 1; 0 or +-inf when stderr is 0)."""
+        diff = self.mean - float(value)
+        if self.stderr == 0.0:
+            return 0.0 if diff == 0.0 else math.copysign(math.inf, diff)
+        return diff / self.stderr
 
     def agrees_with(self, value: float, n_se: float = 4.0) -> bool:
         """True when |mean - value| <= n_se standard errors.
 
+        Parameters
+        ----------
+        value : float
+            The expected cost to test, e.g. the exact cost of the policy.
+        n_se : float, default 4.0
+
+        Returns
+        -------
+        bool
+            False when the standard error is undefined (N = 1).
+
         Examples
         --------
-        >>> from lqgf_opt import load_problem, solve  # doctest: +SKIP
-        >>> res = simulate(load_problem("examples/robot.json"), samples=20000, seed=1)  # doctest: +SKIP
-        >>> res.agrees_with(solve(load_problem("examples/robot.json")).cost.total)  # doctest: +SKIP
-        True
+        >>> from lqgf_opt import LQGSystem, Forecast, solve
+        >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=5), Forecast.preview(1, horizon=5, H=2))
+        >>> res = simulate(sol, samples=20000, seed=1)
+        >>> res.agrees_with(sol.cost.total), res.agrees_with(sol.cost.classical)
+        (True, False)
         """
         if not math.isfinite(self.stderr):
             return False
@@ -360,55 +381,173 @@ class _Plant:
         return cost
 
 
-# ---------------------------------------------------------------------- controllers
+# ---------------------------------------------------------------------- fast path
 class _FastLinear:
-    """A LinearPolicy on the block layout."""
+    """A LinearPolicy and the plant fused on the block layout.
 
-    def __init__(self, lp: LinearPolicy):
+    Per block the state is S = [x | x-hat_{t|t-1} | u | noise of the step]
+    (rows) plus a ring R of the d_{i|t} the policy has been handed (slot
+    i mod D).  A step is two small matrix products: u = Ua_t S - G_t R, then
+    [x_{t+1} - d_t; x-hat_{t+1|t} - [predict] d_t; F_Q' x_t; F_R' u_t] = M_t S,
+    where F_Q F_Q' = Q_t and F_R F_R' = R_t give the stage cost as a sum of
+    squares.  Random numbers are drawn exactly as the generic plant draws them.
+    """
+
+    def __init__(self, lp: LinearPolicy, plan: _Plan):
         sysm, fc = lp.system, lp.forecast
-        self.T, self.n, self.m = sysm.T, sysm.n, sysm.m
-        self.C = np.array(sysm.C[: sysm.T])
-        self.A, self.B = np.array(sysm.A), np.array(sysm.B)
-        self.L, self.K, self.predict = np.array(lp.L), np.array(lp.K), lp.predict
+        T, n, m, k = plan.T, plan.n, plan.m, plan.k
+        self.plan = plan
         sched = np.asarray(lp.schedule)
-        self.D = int(np.max(fc.t - sched)) + 1 if fc.K else 1
-        first = np.full(self.T, self.T, dtype=np.int64)      # first step anything of w_i is seen
+        self.sched = sched
+        self.anticipative = bool(np.any(sched < plan.port_tau))
+        self.D = D = int(np.max(fc.t - sched)) + 1 if fc.K else 1
+        self.predict = lp.predict
+        base = 2 * n + m                        # rows of x, x-hat pred, u
+        self.base = base
+        first = np.full(T, T, dtype=np.int64)   # first step anything of w_i is handed in
         np.minimum.at(first, np.asarray(fc.t), sched)
-        n, m, D = self.n, self.m, self.D
-        self.G: list[np.ndarray | None] = [None] * self.T
+        self.G: list[np.ndarray | None] = [None] * T
         for t, i, G in zip(lp.ff_t.tolist(), lp.ff_i.tolist(), lp.ff_gain):
             if first[i] > t:
-                continue  # nothing of w_i seen yet: d_{i|t} = 0
+                continue  # nothing of w_i handed in yet: d_{i|t} = 0
             if self.G[t] is None:
                 self.G[t] = np.zeros((m, D * n))
             s = i % D
             self.G[t][:, s * n:(s + 1) * n] += G
-        self.x_hat = None
+        FQ = psd_factor(np.asarray(sysm.Q))
+        FR = psd_factor(np.asarray(sysm.R))
+        self.FQT = np.ascontiguousarray(FQ[T].T)
+        self.Ua, self.M, self.Hx, self.cols = [], [], [], []
+        eye = np.eye(n)
+        for t in range(T):
+            rv, rw = plan.Fv[t].shape[1], plan.Fw[t].shape[1]
+            cols = base + rv + rw
+            L, C, A, B = lp.L[t], plan.C[t], plan.A[t], plan.B[t]
+            Hx = np.zeros((n, cols))
+            Hx[:, :n] = L @ C
+            Hx[:, n:2 * n] = eye - L @ C
+            Hx[:, base:base + rv] = L @ plan.Fv[t]
+            Ua = lp.K[t] @ Hx
+            rq, rr = FQ[t].shape[1], FR[t].shape[1]
+            M = np.zeros((2 * n + rq + rr, cols))
+            M[:n, :n] = A
+            M[:n, 2 * n:base] = B
+            M[:n, base + rv:cols] = plan.Fw[t]
+            M[n:2 * n] = A @ Hx
+            M[n:2 * n, 2 * n:base] += B
+            M[2 * n:2 * n + rq, :n] = FQ[t].T
+            M[2 * n + rq:, 2 * n:base] = FR[t].T
+            self.Ua.append(Ua)
+            self.M.append(M)
+            self.Hx.append(Hx)
+            self.cols.append(cols)
+        # portions handed in at their draw step go straight into the ring, in runs of
+        # consecutive slots; the others wait in ``pending`` until their step
+        self.runs: list[list] = [[] for _ in range(T)]
+        for tau in range(T):
+            now = 0 if self.anticipative else tau
+            for row, r, idx, F in plan.groups[tau]:
+                runs, late = [], []
+                for j, kk in enumerate(idx.tolist()):
+                    slot = int(plan.port_t[kk]) % D
+                    if int(sched[kk]) != now:
+                        late.append((j, slot, int(sched[kk])))
+                    elif runs and runs[-1][1] == j and runs[-1][2] + (j - runs[-1][0]) == slot:
+                        runs[-1][1] = j + 1
+                    else:
+                        runs.append([j, j + 1, slot])
+                self.runs[tau].append((row, r, idx.size, F, runs, late))
 
-    def reset(self, nb: int) -> None:
-        self.nb = nb
-        self.p = np.zeros((nb, self.n, BLOCK))
-        self.V = np.zeros((nb, self.D, self.n, BLOCK))
+    def run(self, seed: int, first_block: int, nb: int, rec_hi: int):
+        plan, T, n, m, D, base = self.plan, self.plan.T, self.plan.n, self.plan.m, self.D, self.base
+        gm = [np.random.Generator(np.random.SFC64(np.random.SeedSequence(seed, spawn_key=(j, 0))))
+              for j in range(first_block, first_block + nb)]
+        gf = [np.random.Generator(np.random.SFC64(np.random.SeedSequence(seed, spawn_key=(j, 1))))
+              for j in range(first_block, first_block + nb)]
+        S = np.zeros((nb, max(self.cols), BLOCK))
+        Ring = np.zeros((nb, D * n, BLOCK))
+        buff = np.empty((nb, max(max(plan.qf), 1), BLOCK))
+        tmp_u = np.empty((nb, m, BLOCK))
+        pending: dict[int, list] = {}
+        costs = np.empty((nb, T + 1, BLOCK))
+        total = np.zeros((nb, BLOCK))
+        rec = _new_record(rec_hi, T, n, m)
 
-    def step(self, t: int, y: np.ndarray, rev: dict) -> np.ndarray:
-        V, D = self.V, self.D
-        for i, val in rev.items():
-            if val is not None:
-                V[:, i % D] += val
-        p = self.p
-        xh = p + self.L[t] @ (y - self.C[t] @ p)
-        u = self.K[t] @ xh
-        if self.G[t] is not None:
-            u -= self.G[t] @ V.reshape(self.nb, D * self.n, BLOCK)
-        pn = self.A[t] @ xh + self.B[t] @ u
-        if self.predict:
-            pn += V[:, t % D]
-        V[:, t % D] = 0.0
-        self.p, self.x_hat = pn, xh
-        return u
+        def portions(tau: int) -> None:
+            q = plan.qf[tau]
+            if q == 0:
+                return
+            for j, g in enumerate(gf):
+                g.standard_normal(out=buff[j, :q])
+            for row, r, kg, F, runs, late in self.runs[tau]:
+                P = F @ buff[:, row:row + r * kg].reshape(nb, kg, r, BLOCK)   # (nb, kg, n, b)
+                for j0, j1, slot in runs:
+                    Ring[:, slot * n:(slot + j1 - j0) * n] += P[:, j0:j1].reshape(nb, (j1 - j0) * n, BLOCK)
+                for j, slot, s in late:
+                    pending.setdefault(s, []).append((slot, P[:, j]))
 
-    def estimate(self) -> np.ndarray | None:
-        return self.x_hat
+        for t in range(T):
+            cols = self.cols[t]
+            q = plan.qm[t]
+            if t == 0:
+                rX = plan.FX.shape[1]
+                tmp = np.empty((nb, max(q, 1), BLOCK))
+                for j, g in enumerate(gm):
+                    g.standard_normal(out=tmp[j, :q])
+                if rX:
+                    S[:, :n] = plan.FX @ tmp[:, :rX]
+                S[:, base:cols] = tmp[:, rX:q]
+                if self.anticipative:
+                    for tau in range(T):
+                        portions(tau)
+            elif q:
+                for j, g in enumerate(gm):
+                    g.standard_normal(out=S[j, base:cols])
+            if not self.anticipative:
+                portions(t)
+            for slot, val in pending.pop(t, ()):
+                Ring[:, slot * n:(slot + 1) * n] += val
+            St = S[:, :cols]
+            np.matmul(self.Ua[t], St, out=tmp_u)
+            if self.G[t] is not None:
+                tmp_u -= self.G[t] @ Ring
+            S[:, 2 * n:base] = tmp_u
+            out = self.M[t] @ St
+            if rec is not None:
+                _record(rec, t, S[:, :n], tmp_u, self.Hx[t] @ St, rec_hi)
+            c = np.einsum("ijk,ijk->ik", out[:, 2 * n:], out[:, 2 * n:])
+            costs[:, t] = c
+            total += c
+            d = Ring[:, (t % D) * n:(t % D + 1) * n]
+            np.add(out[:, :n], d, out=S[:, :n])
+            if self.predict:
+                np.add(out[:, n:2 * n], d, out=S[:, n:2 * n])
+            else:
+                S[:, n:2 * n] = out[:, n:2 * n]
+            d[...] = 0.0
+        z = self.FQT @ S[:, :n]
+        c = np.einsum("ijk,ijk->ik", z, z)
+        costs[:, T] = c
+        total += c
+        if rec is not None:
+            rec["x"][:, T] = _flat(S[:, :n], 0, rec_hi)
+        return costs, total, rec
+
+
+def _new_record(rec_hi: int, T: int, n: int, m: int) -> dict | None:
+    if not rec_hi:
+        return None
+    return {"x": np.empty((rec_hi, T + 1, n)), "u": np.empty((rec_hi, T, m)),
+            "x_hat": np.empty((rec_hi, T, n)), "has_xhat": True}
+
+
+def _record(rec: dict, t: int, x: np.ndarray, u: np.ndarray, xh: np.ndarray | None, rec_hi: int) -> None:
+    rec["x"][:, t] = _flat(x, 0, rec_hi)
+    rec["u"][:, t] = _flat(u, 0, rec_hi)
+    if xh is None:
+        rec["has_xhat"] = False
+    else:
+        rec["x_hat"][:, t] = _flat(xh, 0, rec_hi)
 
 
 class _Generic:
@@ -460,35 +599,20 @@ def _flat(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
     return a.transpose(0, 2, 1).reshape(nb * b, dim)[lo:hi]
 
 
-def _run_chunk(payload: dict, first_block: int, nb: int) -> dict:
+def _run_generic(payload: dict, first_block: int, nb: int, rec_hi: int):
     plan: _Plan = payload["plan"]
     T = plan.T
-    if payload["kind"] == "fast":
-        ctrl = _FastLinear(payload["linear"])
-    else:
-        ctrl = _Generic(payload["policy"], payload["name"], plan.n, plan.m, plan.k)
+    ctrl = _Generic(payload["policy"], payload["name"], plan.n, plan.m, plan.k)
     plant = _Plant(plan, payload["schedule"], payload["seed"], first_block, nb)
     ctrl.reset(nb)
-    samples, record = payload["samples"], payload["record"]
-    start = first_block * BLOCK
-    rec_hi = max(0, min(record, start + nb * BLOCK) - start)
-    rec = None
-    if rec_hi:
-        rec = {"x": np.empty((rec_hi, T + 1, plan.n)), "u": np.empty((rec_hi, T, plan.m)),
-               "x_hat": np.empty((rec_hi, T, plan.n)), "has_xhat": True}
+    rec = _new_record(rec_hi, T, plan.n, plan.m)
     costs = np.empty((nb, T + 1, BLOCK))
     total = np.zeros((nb, BLOCK))
     for t in range(T):
         y, rev = plant.begin(t)
         u = ctrl.step(t, y, rev)
         if rec is not None:
-            rec["x"][:, t] = _flat(plant.x, 0, rec_hi)
-            rec["u"][:, t] = _flat(u, 0, rec_hi)
-            xh = ctrl.estimate()
-            if xh is None:
-                rec["has_xhat"] = False
-            else:
-                rec["x_hat"][:, t] = _flat(xh, 0, rec_hi)
+            _record(rec, t, plant.x, u, ctrl.estimate(), rec_hi)
         c = plant.end(t, u)
         costs[:, t] = c
         total += c
@@ -497,6 +621,18 @@ def _run_chunk(payload: dict, first_block: int, nb: int) -> dict:
     total += c
     if rec is not None:
         rec["x"][:, T] = _flat(plant.x, 0, rec_hi)
+    return costs, total, rec
+
+
+def _run_chunk(payload: dict, first_block: int, nb: int) -> dict:
+    T = payload["plan"].T
+    samples, record = payload["samples"], payload["record"]
+    start = first_block * BLOCK
+    rec_hi = max(0, min(record, start + nb * BLOCK) - start)
+    if payload["kind"] == "fast":
+        costs, total, rec = payload["fast"].run(payload["seed"], first_block, nb, rec_hi)
+    else:
+        costs, total, rec = _run_generic(payload, first_block, nb, rec_hi)
     # per-block statistics on the valid trajectories, each block on its own
     cnt = np.empty(nb, dtype=np.int64)
     s1 = np.empty(nb)
@@ -516,6 +652,7 @@ def _run_chunk(payload: dict, first_block: int, nb: int) -> dict:
 
 
 _WORKER_PAYLOAD: dict | None = None
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _worker_init(blob: bytes) -> None:
@@ -554,11 +691,16 @@ def _source(source: Any) -> tuple[LQGSystem, Forecast, "Solution | None"]:
     )
 
 
-def _bytes_per_trajectory(plan: _Plan, depth_truth: int, depth_view: int) -> int:
+def _chunk_blocks(plan: _Plan, depth_truth: int, depth_view: int, nblocks: int, workers: int) -> int:
+    """Default blocks per chunk: what fits :data:`CHUNK_BYTES`, at most :data:`MAX_CHUNK_BLOCKS`,
+    and small enough to give every worker several chunks."""
     n, k, m = plan.n, plan.k, plan.m
-    floats = ((plan.T + 2) + (depth_truth + depth_view) * n * 2 + max(plan.qm) + max(plan.qf)
-              + 8 * n + 3 * k + 3 * m)
-    return 8 * floats
+    floats = ((plan.T + 2) + (depth_truth + depth_view) * n + 2 * max(plan.qf) + max(plan.qm)
+              + 10 * (n + m + k))
+    cb = max(1, min(MAX_CHUNK_BLOCKS, CHUNK_BYTES // (8 * floats * BLOCK)))
+    if workers > 1:
+        cb = min(cb, max(1, -(-nblocks // (4 * workers))))
+    return cb
 
 
 def _t_quantile(df: int) -> float:
@@ -598,8 +740,12 @@ def simulate(
         :data:`BLOCK`; default: as many blocks as fit :data:`CHUNK_BYTES`.
         Does not change the result.
     workers : int, default 1
-        Worker processes (spawned; the policy must be picklable).  Does not
-        change the result.
+        Worker processes.  Does not change the result.  They are spawned (not
+        forked), so the policy must be picklable and a script calling this
+        must guard its entry point with ``if __name__ == "__main__":``.  BLAS
+        threads in the workers default to 1 (OPENBLAS_NUM_THREADS etc., unless
+        set).  The result's ``workers`` is the number actually used (1 when
+        there is a single chunk).
     record : int, default 0
         Record states, inputs and estimates of the first ``record`` samples.
     progress : bool, optional
@@ -628,9 +774,15 @@ def simulate(
 
     Examples
     --------
-    >>> from lqgf_opt import load_problem
-    >>> res = simulate(load_problem("examples/scalar_R1.json"), samples=2000, seed=0)  # doctest: +SKIP
-    >>> res.mean, res.stderr  # doctest: +SKIP
+    >>> from lqgf_opt import LQGSystem, Forecast, Problem, solve
+    >>> prob = Problem(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=20),
+    ...                Forecast.window(1, horizon=20, H=3, gamma=0.5, alpha=1.0))
+    >>> res = simulate(prob, "truncated-1", samples=10000, seed=7, record=2)
+    >>> res.samples, res.path, res.trajectories.u.shape
+    (10000, 'fast', (2, 20, 1))
+    >>> from lqgf_opt.evaluation import exact_cost
+    >>> abs(res.z_score(exact_cost(prob, "truncated-1").total)) < 4
+    True
     """
     samples = _check_count(samples, "samples", 1)
     workers = _check_count(workers, "workers", 1)
@@ -652,7 +804,7 @@ def simulate(
     plan = _Plan.build(system, forecast)
     if fast and linear is not None:
         schedule = np.array(linear.schedule)
-        payload = {"kind": "fast", "linear": linear}
+        payload = {"kind": "fast", "fast": _FastLinear(linear, plan)}
         path = "fast"
     else:
         if runnable is None:
@@ -668,9 +820,7 @@ def simulate(
         draw = np.zeros_like(forecast.tau) if anticipative else forecast.tau
         dt = int(np.max(forecast.t - draw)) + 1 if forecast.K else 1
         dv = int(np.max(forecast.t - schedule)) + 1 if forecast.K else 1
-        per_block = _bytes_per_trajectory(plan, dt, dv) * BLOCK
-        cb = max(1, CHUNK_BYTES // per_block)
-        cb = min(cb, -(-nblocks // workers))
+        cb = _chunk_blocks(plan, dt, dv, nblocks, workers)
     else:
         cb = -(-_check_count(chunk, "chunk", 1) // BLOCK)
     tasks = [(b0, min(cb, nblocks - b0)) for b0 in range(0, nblocks, cb)]
@@ -690,8 +840,10 @@ def simulate(
 
     t0 = time.perf_counter()
     results: list[dict] = []
+    if len(tasks) == 1:
+        workers = 1
     try:
-        if workers == 1 or len(tasks) == 1:
+        if workers == 1:
             for b0, nb in tasks:
                 results.append(_run_chunk(payload, b0, nb))
                 if bar is not None:
@@ -709,6 +861,7 @@ def simulate(
 def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: Any, name: str) -> list[dict]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     try:
         blob = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
@@ -718,9 +871,21 @@ def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: A
         ) from None
     ctx = multiprocessing.get_context("spawn")
     results = []
+    # The workers already use the cores; BLAS threads inside them would oversubscribe.
+    # Spawned processes read these when their BLAS loads (an explicit user setting wins).
+    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
                              initializer=_worker_init, initargs=(blob,)) as ex:
-        futs = [ex.submit(_worker_chunk, b0, nb) for b0, nb in tasks]
+        try:
+            for v in _THREAD_VARS:
+                os.environ.setdefault(v, "1")
+            futs = [ex.submit(_worker_chunk, b0, nb) for b0, nb in tasks]
+        finally:
+            for v, val in saved.items():
+                if val is None:
+                    os.environ.pop(v, None)
+                else:
+                    os.environ[v] = val
         try:
             for fut in as_completed(futs):
                 res = fut.result()
@@ -728,10 +893,14 @@ def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: A
                 if bar is not None:
                     b0, nb = res["first"], res["cnt"].size
                     bar.update(min(samples, (b0 + nb) * BLOCK) - b0 * BLOCK)
-        except BaseException:
+        except BrokenProcessPool as exc:
+            raise LqgfError(
+                f"simulate: a worker process died ({exc}); a script that runs simulate(workers > 1) "
+                "must guard its entry point with `if __name__ == '__main__':` (processes are spawned)"
+            ) from None
+        finally:
             for f in futs:
                 f.cancel()
-            raise
     return results
 
 

@@ -154,7 +154,14 @@ def parse_policy_name(name: Any) -> tuple[str, int | None]:
 def max_lookahead(forecast: Forecast) -> int:
     """Smallest h with ``forecast.truncated(h)`` equal to ``forecast`` (0 without portions).
 
-    That is 1 + the largest reveal lag t - tau over declared portions.
+    Parameters
+    ----------
+    forecast : Forecast
+
+    Returns
+    -------
+    int
+        1 + the largest reveal lag t - tau over the declared portions.
 
     Examples
     --------
@@ -167,8 +174,17 @@ def max_lookahead(forecast: Forecast) -> int:
 
 
 def default_policy_names(forecast: Forecast) -> list[str]:
-    """Every built-in policy for this forecast: optimal, classical, filter-only,
-    truncated-1 .. truncated-<max lookahead>, earliest.
+    """Every built-in policy for this forecast.
+
+    Parameters
+    ----------
+    forecast : Forecast
+
+    Returns
+    -------
+    list of str
+        optimal, classical, filter-only, truncated-1 .. truncated-<max lookahead>
+        (see :func:`max_lookahead`), earliest.
 
     Examples
     --------
@@ -363,7 +379,33 @@ def _index(value: Any, name: str) -> int:
 
 
 def check_schedule(schedule: Any, forecast: Forecast, name: str) -> np.ndarray:
-    """Validate a reveal schedule against ``forecast``; None gives ``forecast.tau``."""
+    """Validate a reveal schedule against ``forecast``.
+
+    Parameters
+    ----------
+    schedule : array_like of int, shape (K,), or None
+        Step at which each portion is handed in; None gives ``forecast.tau``.
+    forecast : Forecast
+    name : str
+        Field name used in error messages.
+
+    Returns
+    -------
+    ndarray of int64, shape (K,)
+
+    Raises
+    ------
+    DimensionError
+        Wrong length.
+    ValidationError
+        Non-integers, or an entry outside 0..t_k.
+
+    Examples
+    --------
+    >>> fc = Forecast.preview([[1.0]], horizon=3, H=2)
+    >>> check_schedule(None, fc, "s").tolist()
+    [0, 0, 1]
+    """
     if schedule is None:
         return np.array(forecast.tau, dtype=np.int64)
     try:
@@ -389,12 +431,28 @@ def check_schedule(schedule: Any, forecast: Forecast, name: str) -> np.ndarray:
 def check_linear_policy(policy: LinearPolicy, system: LQGSystem, forecast: Forecast) -> None:
     """Raise unless ``policy`` was built for this system's dimensions and this forecast's portions.
 
+    Parameters
+    ----------
+    policy : LinearPolicy
+    system : LQGSystem
+    forecast : Forecast
+
     Raises
     ------
     DimensionError
         Different horizon or dimensions.
     ForecastError
         Different declared portions (the schedule would be misaligned).
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sysm = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3)
+    >>> lp = linear_policy("optimal", solve(sysm, Forecast.preview(1, horizon=3, H=2)))
+    >>> check_linear_policy(lp, sysm, Forecast.none(1, horizon=3))
+    Traceback (most recent call last):
+    ...
+    lqgf_opt.exceptions.ForecastError: policy 'optimal': built for a forecast with other portions (3 declared, the problem has 0)
     """
     ps = policy.system
     if (ps.T, ps.n, ps.m, ps.k) != (system.T, system.n, system.m, system.k):
@@ -412,7 +470,32 @@ def check_linear_policy(policy: LinearPolicy, system: LQGSystem, forecast: Forec
 
 
 def reveal_schedule_of(policy: Any, forecast: Forecast, name: str = "policy") -> np.ndarray:
-    """The validated reveal schedule of any policy object (``forecast.tau`` if it defines none)."""
+    """The validated reveal schedule of any policy object.
+
+    Parameters
+    ----------
+    policy : object
+        Its optional ``reveal_schedule(forecast)`` is called; without one the
+        schedule is ``forecast.tau``.
+    forecast : Forecast
+    name : str
+        Used in error messages.
+
+    Returns
+    -------
+    ndarray of int64, shape (K,)
+
+    Raises
+    ------
+    DimensionError, ValidationError
+        See :func:`check_schedule`.
+
+    Examples
+    --------
+    >>> fc = Forecast.preview([[1.0]], horizon=3, H=2)
+    >>> reveal_schedule_of(object(), fc).tolist()
+    [0, 0, 1]
+    """
     fn = getattr(policy, "reveal_schedule", None)
     if fn is None:
         return np.array(forecast.tau, dtype=np.int64)
@@ -477,9 +560,19 @@ def linear_policy(name: str, solution: "Solution") -> LinearPolicy:
 def make_policy(name: str, solution: "Solution") -> Policy:
     """A runnable policy (the :class:`lqgf_opt.Policy` protocol) for a built-in name.
 
-    ``optimal`` is the :class:`~lqgf_opt.OnlineController`; ``truncated-<h>``
-    a :class:`TruncatedController`; ``earliest`` an :class:`EarliestController`;
-    ``classical`` and ``filter-only`` a :class:`LinearController`.
+    Parameters
+    ----------
+    name : str
+        See :data:`BUILTIN_POLICIES`.
+    solution : Solution
+        Closed-form solution of the original problem.
+
+    Returns
+    -------
+    Policy
+        ``optimal``: the :class:`~lqgf_opt.OnlineController`; ``truncated-<h>``:
+        a :class:`TruncatedController`; ``earliest``: an :class:`EarliestController`;
+        ``classical`` and ``filter-only``: a :class:`LinearController`.
 
     Raises
     ------
@@ -529,6 +622,14 @@ def resolve_policy(
     ------
     ValidationError
         Unknown name, or an object without ``reset``/``step``.
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3), Forecast.preview(1, horizon=3, H=2))
+    >>> name, runnable, linear = resolve_policy("classical", sol)
+    >>> name, type(runnable).__name__, linear.predict
+    ('classical', 'LinearController', False)
     """
     if isinstance(policy, str):
         parse_policy_name(policy)

@@ -1,0 +1,42 @@
+"""``lqgf evaluate FILE [--policy NAME ...] [--json]``: exact expected cost of linear policies."""
+
+from __future__ import annotations
+
+from ..evaluation import evaluate_policies
+from ..policies import BUILTIN_POLICIES, default_policy_names
+from ..solver import solve
+from ._common import add_problem_argument, print_json, read_problem
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "evaluate", help="exact expected cost of policies (no sampling)",
+        description="Exact expected cost of each policy by covariance propagation of the joint "
+                    "state (x, x-hat and the forecasts handed in but not yet applied).",
+    )
+    add_problem_argument(p)
+    p.add_argument("--policy", action="extend", nargs="+", default=None, metavar="NAME",
+                   help="policies to evaluate (repeatable): " + ", ".join(BUILTIN_POLICIES)
+                        + "; default: all of them, truncated-1 .. truncated-<max lookahead>")
+    p.add_argument("--json", action="store_true", help="print one JSON object mapping policy name to cost")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    problem = read_problem(args.file)
+    sol = solve(problem)
+    names = args.policy if args.policy else default_policy_names(sol.forecast)
+    costs = evaluate_policies(sol, names)
+    if args.json:
+        print_json({name: c.total for name, c in costs.items()})
+        return 0
+    title = problem.name or args.file
+    opt = sol.cost.total
+    lines = [f"lqgf evaluate: {title}  (exact expected cost; J* = {opt:.10g})",
+             f"  {'policy':<16s}{'cost':>18s}{'cost - J*':>16s}{'vs J*':>10s}"]
+    for name, c in costs.items():
+        rel = 100.0 * (c.total - opt) / opt if opt else float("nan")
+        flag = "  (clairvoyant bound)" if c.anticipative else ""
+        lines.append(f"  {name:<16s}{c.total:>18.10g}{c.total - opt:>16.6g}{rel:>9.3f}%{flag}")
+    print("\n".join(lines))
+    return 0

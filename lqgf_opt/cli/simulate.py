@@ -1,0 +1,79 @@
+"""``lqgf simulate FILE --samples N --seed S [--policy NAME] [--json]``: Monte Carlo of the closed loop."""
+
+from __future__ import annotations
+
+import math
+
+from ..evaluation import exact_cost
+from ..montecarlo import simulate
+from ..policies import BUILTIN_POLICIES
+from ..solver import solve
+from ._common import add_problem_argument, print_json, read_problem
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate", help="Monte Carlo of the closed loop under a policy",
+        description="Simulate N closed-loop trajectories of the true system (seeded; the result "
+                    "does not depend on --chunk or --workers) and compare the mean cost with the "
+                    "policy's exact expected cost.",
+    )
+    add_problem_argument(p)
+    p.add_argument("--samples", "-n", type=int, default=10000, metavar="N",
+                   help="number of trajectories (default 10000)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed >= 0 (default 0)")
+    p.add_argument("--policy", default="optimal", metavar="NAME",
+                   help="one of " + ", ".join(BUILTIN_POLICIES) + " (default optimal)")
+    p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes (default 1)")
+    p.add_argument("--chunk", type=int, default=None, metavar="C",
+                   help="trajectories per chunk (rounded up to blocks of 512; default automatic)")
+    p.add_argument("--record", type=int, default=0, metavar="R",
+                   help="include the trajectories of the first R samples in --json output")
+    p.add_argument("--generic", action="store_true",
+                   help="run the policy through the generic Policy-protocol loop instead of the fast path")
+    p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object: policy, samples, seed, mean, stderr, ci95, per_step, ...")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    problem = read_problem(args.file)
+    sol = solve(problem)
+    res = simulate(
+        sol, args.policy, samples=args.samples, seed=args.seed, chunk=args.chunk,
+        workers=args.workers, record=args.record, progress=False if args.no_progress else None,
+        fast=not args.generic,
+    )
+    exact = exact_cost(sol, args.policy).total
+    if args.json:
+        out = res.to_json()
+        out["problem"] = problem.name or args.file
+        out["exact"] = exact
+        z = res.z_score(exact)
+        out["z"] = z if math.isfinite(z) else None
+        out["optimal"] = sol.cost.total
+        print_json(out)
+        return 0
+    print(summary(problem, res, exact, sol.cost.total, args.file))
+    return 0
+
+
+def summary(problem, res, exact: float, optimal: float, source: str = "") -> str:
+    title = problem.name or source or "problem"
+    lines = [f"lqgf simulate: {title}  (policy {res.policy}, {res.samples} samples, seed {res.seed})"]
+    rows = [("mean cost", f"{res.mean:.8g}"), ("standard error", f"{res.stderr:.4g}"),
+            ("95% CI", f"[{res.ci95[0]:.8g}, {res.ci95[1]:.8g}]")]
+    if math.isfinite(res.stderr) and res.stderr > 0:
+        rows.append(("exact expected cost", f"{exact:.8g}  (mean - exact = {res.z_score(exact):+.2f} SE)"))
+    else:
+        rows.append(("exact expected cost", f"{exact:.8g}"))
+    rows.append(("J* (optimal)", f"{optimal:.8g}"))
+    for name, val in rows:
+        lines.append(f"  {name:<22s}{val}")
+    if res.anticipative:
+        lines.append("  note: the policy is clairvoyant (a lower bound, not a causal policy)")
+    rate = res.samples * (len(res.per_step) - 1) / res.elapsed_s if res.elapsed_s > 0 else float("nan")
+    lines.append(f"  {res.elapsed_s:.2f} s, {rate:.3g} trajectory-steps/s ({res.path} path, "
+                 f"{res.workers} worker{'s' if res.workers != 1 else ''}, chunk {res.chunk})")
+    return "\n".join(lines)
