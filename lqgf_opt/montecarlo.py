@@ -744,8 +744,8 @@ def simulate(
         forked), so the policy must be picklable and a script calling this
         must guard its entry point with ``if __name__ == "__main__":``.  BLAS
         threads in the workers default to 1 (OPENBLAS_NUM_THREADS etc., unless
-        set).  The result's ``workers`` is the number actually used (1 when
-        there is a single chunk).
+        set).  The result's ``workers`` is the number actually used (at most
+        the number of chunks).
     record : int, default 0
         Record states, inputs and estimates of the first ``record`` samples.
     progress : bool, optional
@@ -840,8 +840,7 @@ def simulate(
 
     t0 = time.perf_counter()
     results: list[dict] = []
-    if len(tasks) == 1:
-        workers = 1
+    workers = min(workers, len(tasks))
     try:
         if workers == 1:
             for b0, nb in tasks:
@@ -874,7 +873,7 @@ def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: A
     # The workers already use the cores; BLAS threads inside them would oversubscribe.
     # Spawned processes read these when their BLAS loads (an explicit user setting wins).
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                              initializer=_worker_init, initargs=(blob,)) as ex:
         try:
             for v in _THREAD_VARS:

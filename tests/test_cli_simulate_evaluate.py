@@ -108,6 +108,7 @@ def test_evaluate_text(capsys):
     assert main(["evaluate", ROBOT]) == 0
     text = capsys.readouterr().out
     assert "truncated-5" in text and "clairvoyant" in text and "J* =" in text
+    assert "value of the forecast" in text and "lookahead step 5" in text
 
 
 def test_evaluate_errors(capsys):

@@ -92,6 +92,26 @@ def preview_problem():
     return Problem(sysm, Forecast.preview(np.diag([1.0, 0.5, 0.0]), horizon=sysm.T, H=2))
 
 
+def varying_ranks():
+    """Ranks of V_t, tilde-W_t and the portions change with t (zero at some steps); X has rank 1."""
+    base = random_problem(23)
+    s0, f0 = base.system, base.forecast
+    T, n, k = s0.T, s0.n, s0.k
+    rng = np.random.default_rng(23)
+
+    def psd(rank, size):
+        G = rng.normal(size=(size, rank))
+        return G @ G.T
+
+    V = [psd(t % (k + 1), k) for t in range(T + 1)]
+    X = psd(1, n)
+    sysm = LQGSystem.create(list(s0.A), list(s0.B), list(s0.C), list(s0.Q[:T]), list(s0.R), X, V,
+                            horizon=T, QT=s0.QT)
+    Wt = [psd((t + 1) % (n + 1), n) for t in range(T)]
+    portions = [(int(t), int(tau), psd(int(j % (n + 1)), n)) for j, (t, tau) in enumerate(zip(f0.t, f0.tau))]
+    return Problem(sysm, Forecast.explicit(Wt, portions, horizon=T))
+
+
 CASES = {
     "robot": (lambda: example("robot.json"), 20000),
     "scalar_R1": (lambda: example("scalar_R1.json"), 20000),
@@ -103,6 +123,7 @@ CASES = {
     "rank_deficient": (lambda: random_problem(5, rank_def=True, singular_Q=True), 20000),
     "window_gamma1": (window_gamma1, 20000),
     "preview_singular_W": (preview_problem, 20000),
+    "varying_ranks": (varying_ranks, 20000),
 }
 
 
@@ -120,7 +141,7 @@ def test_optimal_lands_on_Jstar(name):
     assert res.ci95[0] < res.mean < res.ci95[1]
 
 
-@pytest.mark.parametrize("name", ["robot", "random_tv", "rank_deficient"])
+@pytest.mark.parametrize("name", ["robot", "random_tv", "rank_deficient", "varying_ranks"])
 def test_every_policy_lands_on_its_exact_cost(name):
     make, _ = CASES[name]
     prob = make()
@@ -155,6 +176,29 @@ def test_the_check_can_fail():
     cl = simulate(sol, "classical", samples=20000, seed=9)
     assert not cl.agrees_with(sol.cost.total)
     assert abs(res.z_score(sol.cost.total)) <= N_SE
+
+
+@pytest.mark.slow
+def test_robot_million_trajectories_two_workers():
+    """High-power check: 10^6 trajectories resolve J* to about 0.03 % (one standard error)."""
+    prob = example("robot.json")
+    sol = solve(prob)
+    res = simulate(sol, "optimal", samples=1_000_000, seed=2024, workers=2)
+    assert res.stderr < 4e-4 * sol.cost.total
+    assert abs(res.mean - sol.cost.total) <= N_SE * res.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["robot", "scalar_R100", "rank_deficient"])
+def test_every_policy_high_power(name):
+    prob = CASES[name][0]()
+    sol = solve(prob)
+    names = default_policy_names(prob.forecast)
+    z = family_z(len(names))
+    for i, pol in enumerate(names):
+        res = simulate(sol, pol, samples=200_000, seed=500 + i, workers=2)
+        exact = exact_cost(sol, pol).total
+        assert abs(res.mean - exact) <= z * res.stderr, (pol, res.mean, exact, res.stderr)
 
 
 # ---------------------------------------------------------------------- determinism
@@ -219,7 +263,7 @@ def test_common_random_numbers_across_policies():
 
 
 # ---------------------------------------------------------------------- fast vs generic
-@pytest.mark.parametrize("prob_name", ["random_tv", "rank_deficient", "robot"])
+@pytest.mark.parametrize("prob_name", ["random_tv", "rank_deficient", "varying_ranks", "robot"])
 def test_fast_path_equals_generic_loop(prob_name):
     prob = CASES[prob_name][0]()
     sol = solve(prob)

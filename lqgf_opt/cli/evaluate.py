@@ -38,5 +38,18 @@ def run(args) -> int:
         rel = 100.0 * (c.total - opt) / opt if opt else float("nan")
         flag = "  (clairvoyant bound)" if c.anticipative else ""
         lines.append(f"  {name:<16s}{c.total:>18.10g}{c.total - opt:>16.6g}{rel:>9.3f}%{flag}")
+    total = {name: c.total for name, c in costs.items()}
+    if {"classical", "filter-only", "optimal"} <= set(total):
+        rows = [("value of the forecast", "classical - optimal", total["classical"] - total["optimal"]),
+                ("  in the filter", "classical - filter-only", total["classical"] - total["filter-only"]),
+                ("  in the feedforward", "filter-only - optimal", total["filter-only"] - total["optimal"])]
+        prev, prev_name, h = total["filter-only"], "filter-only", 1
+        while f"truncated-{h}" in total:
+            cur = total[f"truncated-{h}"]
+            rows.append((f"  lookahead step {h}", f"{prev_name} - truncated-{h}", prev - cur))
+            prev, prev_name, h = cur, f"truncated-{h}", h + 1
+        lines.append("")
+        for label, how, val in rows:
+            lines.append(f"  {label:<24s}{how:<30s}{val:>14.8g}")
     print("\n".join(lines))
     return 0
