@@ -586,7 +586,10 @@ class _Generic:
         xh = getattr(self.policy, "x_hat", None)
         if xh is None:
             return None
-        arr = np.asarray(xh, dtype=float)
+        try:
+            arr = np.asarray(xh, dtype=float)
+        except (TypeError, ValueError):
+            return None  # not an estimate array: nothing to record
         if arr.shape != (self.batch, self.n):
             return None
         return arr.reshape(self.nb, BLOCK, self.n).transpose(0, 2, 1)
@@ -655,9 +658,16 @@ _WORKER_PAYLOAD: dict | None = None
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _worker_init(blob: bytes) -> None:
+def _default_start_method() -> str:
+    """Python's default start method on this platform, without fixing it."""
+    if sys.platform == "win32" or sys.platform == "darwin":
+        return "spawn"
+    return "forkserver" if sys.version_info >= (3, 14) else "fork"
+
+
+def _worker_init(payload: Any, pickled: bool) -> None:
     global _WORKER_PAYLOAD
-    _WORKER_PAYLOAD = pickle.loads(blob)
+    _WORKER_PAYLOAD = pickle.loads(payload) if pickled else payload
 
 
 def _worker_chunk(first_block: int, nb: int) -> dict:
@@ -721,6 +731,7 @@ def simulate(
     record: int = 0,
     progress: bool | None = None,
     fast: bool = True,
+    start_method: str | None = None,
 ) -> MonteCarloResult:
     """Simulate N closed-loop trajectories of the true system under a policy.
 
@@ -740,12 +751,8 @@ def simulate(
         :data:`BLOCK`; default: as many blocks as fit :data:`CHUNK_BYTES`.
         Does not change the result.
     workers : int, default 1
-        Worker processes.  Does not change the result.  They are spawned (not
-        forked), so the policy must be picklable and a script calling this
-        must guard its entry point with ``if __name__ == "__main__":``.  BLAS
-        threads in the workers default to 1 (OPENBLAS_NUM_THREADS etc., unless
-        set).  The result's ``workers`` is the number actually used (at most
-        the number of chunks).
+        Worker processes.  Does not change the result.  The result's
+        ``workers`` is the number actually used (at most the number of chunks).
     record : int, default 0
         Record states, inputs and estimates of the first ``record`` samples.
     progress : bool, optional
@@ -756,6 +763,14 @@ def simulate(
         Use the vectorised path for linear policies.  The generic path calls
         ``reset``/``step`` of the runnable policy instead; the batch passed to
         ``reset`` is a whole number of blocks, so it can exceed N.
+    start_method : str, optional
+        multiprocessing start method of the workers; default Python's
+        (``"fork"`` on Linux before Python 3.14: fast start, nothing pickled).
+        With ``"spawn"`` or ``"forkserver"`` the policy must be picklable, a
+        script must guard its entry point with ``if __name__ == "__main__":``,
+        and the workers' BLAS threads default to 1 (OPENBLAS_NUM_THREADS etc.,
+        unless set).  Forked workers inherit the parent's BLAS threading; for
+        large systems set OPENBLAS_NUM_THREADS=1 before starting Python.
 
     Returns
     -------
@@ -848,7 +863,7 @@ def simulate(
                 if bar is not None:
                     bar.update(min(samples, (b0 + nb) * BLOCK) - b0 * BLOCK)
         else:
-            results = _run_parallel(payload, tasks, workers, samples, bar, name)
+            results = _run_parallel(payload, tasks, workers, samples, bar, name, start_method)
     finally:
         if bar is not None:
             bar.close()
@@ -857,24 +872,37 @@ def simulate(
                     workers, elapsed, system.T, record)
 
 
-def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: Any, name: str) -> list[dict]:
+def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: Any, name: str,
+                  start_method: str | None) -> list[dict]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
+    # resolve the name ourselves: get_context(None) would fix the process-wide default
+    method = start_method or multiprocessing.get_start_method(allow_none=True) or _default_start_method()
     try:
-        blob = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-    except Exception as exc:  # noqa: BLE001 - any pickling failure means "not picklable"
+        ctx = multiprocessing.get_context(method)
+    except ValueError:
         raise ValidationError(
-            f"policy {name!r}: cannot be sent to worker processes ({type(exc).__name__}: {exc}); use workers=1"
+            f"start_method: must be one of {multiprocessing.get_all_start_methods()}, found {start_method!r}"
         ) from None
-    ctx = multiprocessing.get_context("spawn")
+    forked = ctx.get_start_method() == "fork"
+    if forked:
+        init = (payload, False)      # inherited by the children, never pickled
+    else:
+        try:
+            init = (pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL), True)
+        except Exception as exc:  # noqa: BLE001 - any pickling failure means "not picklable"
+            raise ValidationError(
+                f"policy {name!r}: cannot be sent to worker processes ({type(exc).__name__}: {exc}); "
+                "use workers=1 or start_method='fork'"
+            ) from None
     results = []
     # The workers already use the cores; BLAS threads inside them would oversubscribe.
     # Spawned processes read these when their BLAS loads (an explicit user setting wins).
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=_worker_init, initargs=(blob,)) as ex:
+                             initializer=_worker_init, initargs=init) as ex:
         try:
             for v in _THREAD_VARS:
                 os.environ.setdefault(v, "1")
@@ -893,10 +921,10 @@ def _run_parallel(payload: dict, tasks: list, workers: int, samples: int, bar: A
                     b0, nb = res["first"], res["cnt"].size
                     bar.update(min(samples, (b0 + nb) * BLOCK) - b0 * BLOCK)
         except BrokenProcessPool as exc:
-            raise LqgfError(
-                f"simulate: a worker process died ({exc}); a script that runs simulate(workers > 1) "
-                "must guard its entry point with `if __name__ == '__main__':` (processes are spawned)"
-            ) from None
+            hint = "" if forked else (
+                "; a script that runs simulate(workers > 1) with the spawn or forkserver start method "
+                "must guard its entry point with `if __name__ == '__main__':`")
+            raise LqgfError(f"simulate: a worker process died ({exc}){hint}") from None
         finally:
             for f in futs:
                 f.cancel()

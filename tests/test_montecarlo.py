@@ -215,14 +215,33 @@ def test_same_seed_same_bits_whatever_the_chunk():
     assert runs[0].chunk == BLOCK and runs[2].chunk == 3 * BLOCK
 
 
-def test_same_seed_same_bits_whatever_the_workers():
+@pytest.mark.parametrize("method", [None, "spawn"])
+def test_same_seed_same_bits_whatever_the_workers(method):
     prob = example("robot.json")
     sol = solve(prob)
     one = simulate(sol, "truncated-2", samples=5 * BLOCK - 7, seed=12, chunk=BLOCK)
-    two = simulate(sol, "truncated-2", samples=5 * BLOCK - 7, seed=12, chunk=BLOCK, workers=2)
+    two = simulate(sol, "truncated-2", samples=5 * BLOCK - 7, seed=12, chunk=BLOCK, workers=2,
+                   start_method=method)
     assert two.workers == 2 and one.workers == 1
     assert one.mean == two.mean and one.stderr == two.stderr
     assert np.array_equal(one.per_step, two.per_step)
+
+
+def test_generic_policy_in_workers():
+    prob = random_problem(44)
+    one = simulate(prob, ZeroInput(prob.system.m), samples=3 * BLOCK, seed=1, chunk=BLOCK)
+    two = simulate(prob, ZeroInput(prob.system.m), samples=3 * BLOCK, seed=1, chunk=BLOCK, workers=2,
+                   start_method="spawn")
+    assert two.workers == 2 and one.mean == two.mean
+    import multiprocessing
+
+    if "fork" in multiprocessing.get_all_start_methods():
+        class Local(ZeroInput):      # not picklable: fine when the workers are forked
+            pass
+
+        three = simulate(prob, Local(prob.system.m), samples=3 * BLOCK, seed=1, chunk=BLOCK, workers=2,
+                         start_method="fork")
+        assert three.mean == one.mean
 
 
 def test_other_seed_other_numbers_and_prefix_stability():
@@ -505,7 +524,9 @@ def test_bad_arguments():
         pass
 
     with pytest.raises(ValidationError, match="cannot be sent to worker processes"):
-        simulate(prob, Local(m), samples=4 * BLOCK, chunk=BLOCK, workers=2)
+        simulate(prob, Local(m), samples=4 * BLOCK, chunk=BLOCK, workers=2, start_method="spawn")
+    with pytest.raises(ValidationError, match="start_method: must be one of"):
+        simulate(prob, samples=4 * BLOCK, chunk=BLOCK, workers=2, start_method="teleport")
     with pytest.raises(ValidationError, match="source"):
         simulate("robot.json", samples=10)
     other = random_problem(43, n=2, m=1, k=1)
