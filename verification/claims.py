@@ -139,13 +139,10 @@ def _closed_form_ordering(ctx: Context, name: str) -> dict[str, float]:
     return out
 
 
-def _check(report: Any, prefix: str) -> list[Any]:
-    return [c for c in report.checks if c.name.startswith(prefix)]
-
-
 def _checks_summary(report: Any, prefixes: tuple[str, ...]) -> tuple[bool, dict[str, Any]]:
     rows = [c for c in report.checks if c.name.startswith(prefixes)]
-    measured = {c.name: {"value": c.value, "tolerance": c.tolerance, "passed": c.passed} for c in rows}
+    measured = {c.name: {"value": c.value, "bound": c.bound, "tolerance": c.tolerance, "passed": c.passed}
+                for c in rows}
     return bool(rows) and all(c.passed for c in rows), measured
 
 

@@ -129,6 +129,9 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
     if isinstance(v, dict):
+        if set(v) == {"value", "bound", "tolerance", "passed"}:  # one check of `lqgf verify`
+            op = "<=" if v["bound"] == "upper" else ">="
+            return f"{_fmt(v['value'])} ({op} {_fmt(v['tolerance'])}{'' if v['passed'] else ', FAILED'})"
         return "; ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
     if isinstance(v, list):
         return "[" + ", ".join(_fmt(x) for x in v[:6]) + (", ..." if len(v) > 6 else "") + "]"
