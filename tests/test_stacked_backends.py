@@ -13,7 +13,7 @@ from conftest import EXAMPLES, random_problem
 from lqgf_opt import MissingDependencyError, SolverError, ValidationError, load_problem
 from lqgf_opt.stacked import build_structure, solve_stacked
 from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure, solve_casadi
-from lqgf_opt.stacked.clarabel_qp import clarabel_settings, solve_qp
+from lqgf_opt.stacked.clarabel_qp import solve_qp
 from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
 
 # Settings no solver can meet in 3 iterations: they force a non-optimal status.
@@ -104,9 +104,25 @@ def test_non_optimal_status_raises_naming_it():
     with pytest.raises(SolverError, match="optimal_inaccurate"):
         solve_cvxpy(st, solver_options=IMPOSSIBLE)
     with pytest.raises(SolverError, match="AlmostSolved"):
-        solve_casadi(st, ("clarabel",), clarabel_settings=clarabel_settings(**IMPOSSIBLE))
+        solve_casadi(st, ("clarabel",), clarabel_options=IMPOSSIBLE)
     with pytest.raises(SolverError, match="max iterations"):
         solve_casadi(st, ("piqp",), qp_options={"piqp": {"max_iter": 1}})
+
+
+def test_clarabel_attempts_are_recorded():
+    # tilde-W = 0 makes the KKT matrix singular (the gains Y are not unique):
+    # the first attempt (static regularisation 1e-12) fails numerically and
+    # the second (Clarabel's default 1e-8) solves it; both are on record.
+    prob = random_problem(31, T=6, unforecast_rank=0, time_varying=True)
+    for backend in ("cvxpy", "casadi"):
+        res = solve_stacked(prob, backend=backend)
+        attempts = res.stats["attempts"]
+        assert len(attempts) == 2 and "NumericalError" in attempts[0], attempts
+        assert attempts[-1] in ("optimal [Clarabel: Solved]", "Solved")
+        assert res.record()["attempts"] == attempts
+    # one attempt only when the options make the two the same
+    res = solve_stacked(prob, backend="casadi", options={"static_regularization_constant": 1e-8})
+    assert res.stats["attempts"] == ["Solved"]
 
 
 def test_solve_qp_rejects_infeasible_and_bad_cones():

@@ -78,6 +78,16 @@ def test_singular_cases(case, kw):
     _assert_passed(verify(random_problem(31, **kw), "all"))
 
 
+@pytest.mark.parametrize("qs, rs", [(1e6, 1e-2), (1e-3, 1e3)])
+def test_badly_scaled_weights(qs, rs):
+    # weight ratios Q/R of 1e8 and 1e-6, with X and V far from 1
+    prob = random_problem(7, T=8, time_varying=True)
+    s = prob.system
+    scaled = LQGSystem.create(s.A, s.B, s.C, qs * s.Q[:-1], rs * s.R, 1e-3 * s.X, 1e2 * s.V,
+                              horizon=s.T, QT=qs * s.QT)
+    _assert_passed(verify(Problem(scaled, prob.forecast, "scaled"), "all"))
+
+
 def test_singular_X_zero_portion_and_perfect_preview():
     # X = 0, a zero-covariance portion, Q singular, and a perfect preview
     rng = np.random.default_rng(5)

@@ -134,6 +134,8 @@ class ProgramRecord:
     residuals : dict
     size : dict
         Unknowns, equalities, nonzeros of A_eq, columns.
+    attempts : list of str
+        Status of every solver attempt (the last one is the reported status).
     """
 
     backend: str
@@ -145,6 +147,7 @@ class ProgramRecord:
     iterations: int | None = None
     residuals: dict = field(default_factory=dict)
     size: dict = field(default_factory=dict)
+    attempts: list = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -155,12 +158,14 @@ class ProgramRecord:
         rec = res.record()
         return ProgramRecord(backend=rec["backend"], solver=rec["solver"], cost=rec["cost"],
                              status=rec["status"], build_s=rec["build_s"], solve_s=rec["solve_s"],
-                             iterations=rec["iterations"], residuals=rec["residuals"], size=rec["size"])
+                             iterations=rec["iterations"], residuals=rec["residuals"], size=rec["size"],
+                             attempts=rec["attempts"])
 
     def as_dict(self) -> dict[str, Any]:
         return {"backend": self.backend, "solver": self.solver, "cost": _num(self.cost),
                 "status": self.status, "build_s": _num(self.build_s), "solve_s": _num(self.solve_s),
-                "iterations": self.iterations, "residuals": dict(self.residuals), "size": dict(self.size)}
+                "iterations": self.iterations, "residuals": dict(self.residuals), "size": dict(self.size),
+                "attempts": list(self.attempts)}
 
 
 def _num(v: float | None) -> float | None:
@@ -450,20 +455,25 @@ def verify(
     ]
     programs: list[ProgramRecord] = []
     results: list[StackedResult] = []
+    route_checks: list[Check] = []
 
-    def failed(backend: str, solver: str, exc: Exception) -> None:
-        programs.append(ProgramRecord(backend=backend, solver=solver, cost=None,
-                                      status=f"failed: {exc}"))
-        checks.append(Check.upper(f"status: {backend}/{solver}", None, 0.0, str(exc)))
+    def run(backend: str, solver: str, make) -> None:
+        try:
+            res = make()
+        except SolverError as exc:
+            programs.append(ProgramRecord(backend=backend, solver=solver, cost=None,
+                                          status=f"failed: {exc}"))
+            route_checks.append(Check.upper(f"status: {backend}/{solver}", None, 0.0, str(exc)))
+            return
+        results.append(res)
+        programs.append(ProgramRecord.of(res))
+        route_checks.extend(compare(res, sol, cl, tol))
 
     for backend in backends:
         if backend == "cvxpy":
             from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
 
-            try:
-                results.append(solve_cvxpy(st))
-            except SolverError as exc:
-                failed("cvxpy", "clarabel", exc)
+            run("cvxpy", "clarabel", lambda: solve_cvxpy(st))
         else:
             from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure, solve_casadi
 
@@ -473,13 +483,8 @@ def verify(
             checks.append(Check.upper("qp data: casadi vs vectorised assembly", diff[worst],
                                       tol["qp_data"], f"worst in {worst}"))
             for name in ("clarabel", qp_solver):
-                try:
-                    results.extend(solve_casadi(st, (name,), qp=qp))
-                except SolverError as exc:
-                    failed("casadi", name, exc)
-    for res in results:
-        programs.append(ProgramRecord.of(res))
-        checks.extend(compare(res, sol, cl, tol))
+                run("casadi", name, lambda name=name: solve_casadi(st, (name,), qp=qp)[0])
+    checks.extend(route_checks)
     for other in results[1:]:
         checks.extend(_route_checks(results[0], other, tol))
     return VerifyReport(problem=problem.name or "problem", closed_form_cost=Jstar, closed_form_s=cf_s,

@@ -101,8 +101,5 @@ def solve_stacked(
     from .casadi_backend import solve_casadi
 
     if solver == "clarabel":
-        from .clarabel_qp import clarabel_settings
-
-        settings = clarabel_settings(extra="casadi", **(options or {}))
-        return solve_casadi(st, ("clarabel",), clarabel_settings=settings)[0]
+        return solve_casadi(st, ("clarabel",), clarabel_options=options)[0]
     return solve_casadi(st, (solver,), qp_options=options)[0]

@@ -262,7 +262,7 @@ def solve_casadi(
     solvers: Sequence[str] = ("clarabel", "piqp"),
     *,
     qp_options: dict | None = None,
-    clarabel_settings: Any = None,
+    clarabel_options: dict | None = None,
     qp: CasadiQP | None = None,
 ) -> list[StackedResult]:
     """Build the program in CasADi once and solve it with each solver.
@@ -275,7 +275,8 @@ def solve_casadi(
         of :data:`QP_SOLVERS` (a bundled CasADi plugin).
     qp_options : dict, optional
         Extra options for the CasADi plugin (merged over the tight defaults).
-    clarabel_settings : clarabel.DefaultSettings, optional
+    clarabel_options : dict, optional
+        Clarabel settings (see :func:`.clarabel_qp.solve_qp`).
     qp : CasadiQP, optional
         QP data from :func:`build_casadi` of the same structure, to reuse.
 
@@ -311,13 +312,14 @@ def solve_casadi(
     for name in solvers:
         if name == "clarabel":
             out = solve_qp(qp.Hess, np.zeros(st.nz), qp.A, qp.b, [("zero", qp.A.shape[0])],
-                           settings=clarabel_settings, label="casadi/clarabel", extra="casadi")
+                           options=clarabel_options, label="casadi/clarabel", extra="casadi")
             res = residuals(qp.A, qp.b, H, out.x, out.y)
             res.update({f"solver_{k}": v for k, v in out.info.items()})
             results.append(make_result(
                 st, out.x, backend="casadi", solver="clarabel", status=out.status,
                 build_s=qp.build_s, solve_s=out.solve_s, iterations=out.iterations,
-                residuals=res, stats=dict(qp.timings),
+                residuals=res,
+                stats={**qp.timings, "attempts": list(out.attempts), "settings": dict(out.options)},
             ))
         else:
             x, y, status, solve_s, iters = _solve_bundled(ca, qp, name, qp_options)

@@ -22,18 +22,42 @@ import scipy.sparse as sp
 
 from ..exceptions import SolverError, ValidationError, missing_dependency
 
-__all__ = ["CLARABEL_TOLERANCES", "ClarabelOutcome", "clarabel_settings", "solve_qp"]
+__all__ = [
+    "CLARABEL_TOLERANCES", "CLARABEL_ATTEMPTS", "RETRY_STATUSES", "ClarabelOutcome",
+    "attempt_options", "clarabel_settings", "solve_qp",
+]
 
 #: Tolerances tightened from Clarabel's defaults (1e-8) so that a solve with
 #: cones still meets the 1e-8 relative cost check with margin.  With
-#: equality rows only, Clarabel solves the KKT system directly (0
-#: iterations) and these do not bind.
+#: equality rows only and a well-scaled problem, Clarabel solves the KKT
+#: system directly (0 iterations) and these do not bind.
 CLARABEL_TOLERANCES = {
     "tol_gap_abs": 1e-10,
     "tol_gap_rel": 1e-10,
     "tol_feas": 1e-10,
     "tol_ktratio": 1e-8,
+    # Clarabel refines each KKT solve to an *absolute* 1e-12 by default; a
+    # tiny input response (large R) then keeps only a few digits.  Refining
+    # to round-off costs a few extra triangular solves.
+    "iterative_refinement_reltol": 1e-16,
+    "iterative_refinement_abstol": 1e-16,
+    "iterative_refinement_max_iter": 50,
 }
+
+#: Settings tried in turn, each over :data:`CLARABEL_TOLERANCES`.  A static
+#: regularisation of 1e-12 (Clarabel's default is 1e-8) keeps the KKT solve
+#: accurate when the weights are badly scaled (with 1e-8, Q/R ~ 1e8 stalls at
+#: AlmostSolved and Q/R ~ 1e-12 reports Solved with input responses off by
+#: 5e-4 relative, in our trials); when the KKT matrix is singular (non-unique gains
+#: Y, e.g. tilde-W = 0 or rank-deficient portions) it fails with
+#: NumericalError, and the default 1e-8 solves those.  Every attempt is
+#: status-checked; only ``Solved`` is accepted, and the result records the
+#: status of each attempt.
+CLARABEL_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {})
+
+#: Statuses after which the next attempt is tried (accuracy, not infeasibility).
+RETRY_STATUSES = ("AlmostSolved", "MaxIterations", "MaxTime", "NumericalError",
+                  "InsufficientProgress")
 
 _CONES = ("zero", "nonneg", "soc")
 
@@ -46,14 +70,24 @@ def _clarabel(extra: str):
     return clarabel
 
 
-def clarabel_settings(*, extra: str = "cvxpy", **overrides: Any):
-    """Clarabel settings with :data:`CLARABEL_TOLERANCES` and ``verbose=False``.
+def attempt_options(options: dict | None = None) -> list[dict]:
+    """The distinct option sets of :data:`CLARABEL_ATTEMPTS`, each updated by ``options``."""
+    out: list[dict] = []
+    for step in CLARABEL_ATTEMPTS:
+        merged = {**CLARABEL_TOLERANCES, **step, **(options or {})}
+        if merged not in out:
+            out.append(merged)
+    return out
+
+
+def clarabel_settings(*, extra: str = "cvxpy", **options: Any):
+    """Clarabel settings from ``options`` (over ``verbose=False``).
 
     Parameters
     ----------
     extra : str
         The lqgf-opt extra named if clarabel is missing ("cvxpy" or "casadi").
-    **overrides
+    **options
         Any ``clarabel.DefaultSettings`` attribute.
 
     Returns
@@ -70,7 +104,7 @@ def clarabel_settings(*, extra: str = "cvxpy", **overrides: Any):
     clarabel = _clarabel(extra)
     settings = clarabel.DefaultSettings()
     settings.verbose = False
-    for key, val in {**CLARABEL_TOLERANCES, **overrides}.items():
+    for key, val in options.items():
         if not hasattr(settings, key):
             raise ValidationError(f"clarabel setting {key!r}: unknown")
         setattr(settings, key, val)
@@ -90,9 +124,13 @@ class ClarabelOutcome:
     status : str
     iterations : int
     solve_s : float
-        Wall-clock seconds for setup plus solve.
+        Wall-clock seconds for setup plus solve (all attempts).
     info : dict
         Clarabel's residuals and gaps: r_prim, r_dual, gap_abs, gap_rel.
+    attempts : list of str
+        Status of every attempt, the last one ``"Solved"``.
+    options : dict
+        The settings of the successful attempt.
     """
 
     x: np.ndarray
@@ -101,6 +139,8 @@ class ClarabelOutcome:
     iterations: int
     solve_s: float
     info: dict
+    attempts: list
+    options: dict
 
 
 def solve_qp(
@@ -110,7 +150,7 @@ def solve_qp(
     b: np.ndarray,
     cones: Sequence[tuple[str, int]],
     *,
-    settings: Any = None,
+    options: dict | None = None,
     label: str = "clarabel",
     extra: str = "cvxpy",
 ) -> ClarabelOutcome:
@@ -125,8 +165,8 @@ def solve_qp(
     b : ndarray, shape (nc,)
     cones : sequence of (kind, dim)
         kind in {"zero", "nonneg", "soc"}; dims sum to nc.
-    settings : clarabel.DefaultSettings, optional
-        Default :func:`clarabel_settings()`.
+    options : dict, optional
+        Clarabel settings applied over every attempt of :data:`CLARABEL_ATTEMPTS`.
     label : str
         Prefix of error messages.
     extra : str
@@ -139,10 +179,10 @@ def solve_qp(
     Raises
     ------
     SolverError
-        Any status other than ``Solved`` (the message names it), or a
-        non-finite solution.
+        No attempt reached ``Solved`` (the message names every status), an
+        infeasibility status, or a non-finite solution.
     ValidationError
-        Inconsistent cone dimensions or an unknown cone kind.
+        Inconsistent cone dimensions, an unknown cone kind or setting.
     MissingDependencyError
         clarabel is not installed.
 
@@ -179,14 +219,21 @@ def solve_qp(
             objs.append(clarabel.SecondOrderConeT(dim))
     if total != nc:
         raise ValidationError(f"{label}: cone dimensions add up to {total}, A has {nc} rows")
-    settings = clarabel_settings(extra=extra) if settings is None else settings
+    statuses: list[str] = []
     t0 = time.perf_counter()
-    solver = clarabel.DefaultSolver(P, q, A, b, objs, settings)
-    sol = solver.solve()
+    for opts in attempt_options(options):
+        solver = clarabel.DefaultSolver(P, q, A, b, objs, clarabel_settings(extra=extra, **opts))
+        sol = solver.solve()
+        status = str(sol.status)
+        statuses.append(status)
+        if status == "Solved" or status not in RETRY_STATUSES:
+            break
     solve_s = time.perf_counter() - t0
-    status = str(sol.status)
     if status != "Solved":
-        raise SolverError(f"{label}: Clarabel returned status {status!r} (only 'Solved' is accepted)")
+        raise SolverError(
+            f"{label}: Clarabel returned status {' then '.join(repr(s) for s in statuses)} "
+            "(only 'Solved' is accepted)"
+        )
     x = np.asarray(sol.x, dtype=float)
     y = np.asarray(sol.z, dtype=float)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
@@ -198,4 +245,4 @@ def solve_qp(
     except AttributeError:  # older clarabel without get_info
         pass
     return ClarabelOutcome(x=x, y=y, status=status, iterations=int(sol.iterations),
-                           solve_s=solve_s, info=info)
+                           solve_s=solve_s, info=info, attempts=statuses, options=dict(opts))

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import SolverError, missing_dependency
-from .clarabel_qp import CLARABEL_TOLERANCES
+from .clarabel_qp import RETRY_STATUSES, attempt_options
 from .result import StackedResult, check_solution, make_result, residuals
 from .structure import StackedStructure
 
@@ -46,8 +46,10 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     st : StackedStructure
         From :func:`lqgf_opt.stacked.build_structure`.
     solver_options : dict, optional
-        Clarabel settings passed through CVXPY; defaults to
-        :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_TOLERANCES`.
+        Clarabel settings passed through CVXPY over each attempt of
+        :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_ATTEMPTS` (the tolerances
+        of :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_TOLERANCES`; a second
+        attempt with less static regularisation if the first one stalls).
 
     Returns
     -------
@@ -57,8 +59,9 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     Raises
     ------
     SolverError
-        CVXPY's status is anything but ``optimal`` (``optimal_inaccurate``
-        included); the message names the status.
+        No attempt ends with CVXPY status ``optimal`` and Clarabel status
+        ``Solved`` (``optimal_inaccurate`` is rejected); the message names
+        every status.
     MissingDependencyError
         cvxpy or clarabel is missing (``pip install 'lqgf-opt[cvxpy]'``).
 
@@ -78,37 +81,59 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     z = cp.Variable(st.nz, name="z")
     eq = A @ z == b
     prob = cp.Problem(cp.Minimize(cp.quad_form(z, cp.psd_wrap(H))), [eq])
-    opts = {**CLARABEL_TOLERANCES, **(solver_options or {})}
     t1 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            # CVXPY warns on an inaccurate solve; that status is raised below
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=cp.CLARABEL, **opts)
-    except cp.error.SolverError as exc:
-        raise SolverError(f"cvxpy/clarabel: the solver failed ({exc})") from None
+    statuses: list[str] = []
+    compile_s = 0.0
+    for opts in attempt_options(solver_options):
+        try:
+            with warnings.catch_warnings():
+                # CVXPY warns on an inaccurate solve; that status is handled below
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
+            status = str(prob.status)
+        except cp.error.SolverError:
+            # CVXPY raises when Clarabel ends without a usable point (e.g.
+            # NumericalError); Clarabel's own status is read below
+            status = "solver_error"
+        compile_s += float(getattr(prob, "compilation_time", 0.0) or 0.0)
+        inner = _clarabel_status(prob)
+        statuses.append(status if inner is None else f"{status} [Clarabel: {inner}]")
+        if status == cp.OPTIMAL and inner in (None, "Solved"):
+            break
+        if inner is not None and inner not in RETRY_STATUSES and inner != "Solved":
+            break
     t2 = time.perf_counter()
-    compile_s = float(getattr(prob, "compilation_time", 0.0) or 0.0)
-    if prob.status != cp.OPTIMAL:
+    if not (status == cp.OPTIMAL and inner in (None, "Solved")):
         raise SolverError(
-            f"cvxpy/clarabel: CVXPY status {prob.status!r} (only {cp.OPTIMAL!r} is accepted)"
+            f"cvxpy/clarabel: CVXPY status {' then '.join(repr(s) for s in statuses)} "
+            f"(only {cp.OPTIMAL!r} is accepted)"
         )
     zval = check_solution(z.value, "cvxpy/clarabel")
     y = eq.dual_value
     res = residuals(A, b, H, zval, None if y is None else np.asarray(y))
-    # Clarabel's own residuals: CVXPY keeps the solver object in its cache
-    solver_obj = getattr(prob, "_solver_cache", {}).get("CLARABEL")
     iterations = int(prob.solver_stats.num_iters or 0)
-    if solver_obj is not None and hasattr(solver_obj, "get_info"):
-        info = solver_obj.get_info()
+    info = _clarabel_info(prob)
+    if info is not None:
         res.update(solver_res_primal=float(info.res_primal), solver_res_dual=float(info.res_dual),
                    solver_gap_abs=float(info.gap_abs), solver_gap_rel=float(info.gap_rel))
-        if str(info.status) != "Solved":
-            raise SolverError(f"cvxpy/clarabel: Clarabel status {str(info.status)!r} behind CVXPY's 'optimal'")
     return make_result(
         st, zval, backend="cvxpy", solver="clarabel", status=str(prob.status),
         build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
         iterations=iterations, residuals=res,
         stats={"assembly_s": t_struct, "compile_s": compile_s,
-               "clarabel_solve_s": float(prob.solver_stats.solve_time or 0.0)},
+               "clarabel_solve_s": float(prob.solver_stats.solve_time or 0.0),
+               "attempts": statuses, "settings": dict(opts)},
     )
+
+
+def _clarabel_info(prob):
+    """Clarabel's info object of the last solve (CVXPY keeps the solver in its cache)."""
+    solver_obj = getattr(prob, "_solver_cache", {}).get("CLARABEL")
+    if solver_obj is None or not hasattr(solver_obj, "get_info"):
+        return None
+    return solver_obj.get_info()
+
+
+def _clarabel_status(prob) -> str | None:
+    info = _clarabel_info(prob)
+    return None if info is None else str(info.status)

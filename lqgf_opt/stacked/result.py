@@ -118,7 +118,7 @@ class StackedResult:
         return self.Phi_x[:, :, self.structure.primitive_columns(kind, index)].copy()
 
     def record(self) -> dict[str, Any]:
-        """JSON-ready summary: backend, solver, cost, status, timings, residuals."""
+        """JSON-ready summary: backend, solver, cost, status, timings, residuals, attempts."""
         def num(v):
             v = float(v)
             return v if np.isfinite(v) else None
@@ -132,6 +132,7 @@ class StackedResult:
             "solve_s": num(self.solve_s),
             "iterations": int(self.iterations),
             "residuals": {k: (None if v is None else num(v)) for k, v in self.residuals.items()},
+            "attempts": [str(a) for a in self.stats.get("attempts", [self.status])],
             "size": {k: v for k, v in self.stats.items() if isinstance(v, (int, bool))},
         }
 
