@@ -200,3 +200,12 @@ def test_missing_dependency_names_the_extra(monkeypatch, module, extra, backend)
     monkeypatch.setitem(sys.modules, module, None)  # makes ``import module`` fail
     with pytest.raises(MissingDependencyError, match=rf"pip install 'lqgf-opt\[{extra}\]'"):
         solve_stacked(prob, backend=backend)
+
+
+@pytest.mark.parametrize("name", ["osqp", "proxqp", "qrqp"])
+def test_other_bundled_qp_solvers_on_the_scalar_example(name):
+    from verification import verify
+
+    rep = verify(load_problem(EXAMPLES / "scalar_R1.json"), "casadi", qp_solver=name)
+    assert rep.passed, rep.table()
+    assert [p.label for p in rep.programs] == ["casadi/clarabel", f"casadi/{name}"]

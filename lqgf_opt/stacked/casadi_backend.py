@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from ..exceptions import SolverError, ValidationError, missing_dependency
 from .clarabel_qp import solve_qp
-from .result import StackedResult, check_solution, make_result, residuals
+from .result import StackedResult, check_solution, kkt_residuals, make_result
 from .structure import NOISE, StackedStructure, psd_factor
 
 __all__ = [
@@ -160,7 +160,7 @@ def build_casadi(st: StackedStructure) -> CasadiQP:
             shift[(s + 1) * n:(s + 2) * n, s * n:(s + 1) * n] = sysm.A[s]
         blkC = sp.block_diag([sysm.C[s] for s in range(t + 1)])
         cons.append(ca.vec(Lt - ca.mtimes(Lt, _dm(ca, shift)) - ca.mtimes(Yt, _dm(ca, blkC))))
-        # policy on the noise groups: U = Lam G (init, unforecast), U = Y G (noise)
+        # policy on the eta groups: U = Lam G (init, unforecast), U = Y G (noise)
         nl = int(st.nlink[t])
         link = np.nonzero((st.posU[t] >= 0) & (st.posU[t] < nl))[0]
         grp = st.col_group[link]
@@ -313,7 +313,7 @@ def solve_casadi(
         if name == "clarabel":
             out = solve_qp(qp.Hess, np.zeros(st.nz), qp.A, qp.b, [("zero", qp.A.shape[0])],
                            options=clarabel_options, label="casadi/clarabel", extra="casadi")
-            res = residuals(qp.A, qp.b, H, out.x, out.y)
+            res = kkt_residuals(qp.A, qp.b, H, out.x, out.y)
             res.update({f"solver_{k}": v for k, v in out.info.items()})
             results.append(make_result(
                 st, out.x, backend="casadi", solver="clarabel", status=out.status,
@@ -326,6 +326,6 @@ def solve_casadi(
             results.append(make_result(
                 st, x, backend="casadi", solver=name, status=status,
                 build_s=qp.build_s, solve_s=solve_s, iterations=iters,
-                residuals=residuals(qp.A, qp.b, H, x, y), stats=dict(qp.timings),
+                residuals=kkt_residuals(qp.A, qp.b, H, x, y), stats=dict(qp.timings),
             ))
     return results

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..exceptions import SolverError, missing_dependency
 from .clarabel_qp import RETRY_STATUSES, attempt_options
-from .result import StackedResult, check_solution, make_result, residuals
+from .result import StackedResult, check_solution, kkt_residuals, make_result
 from .structure import StackedStructure
 
 __all__ = ["solve_cvxpy"]
@@ -110,7 +110,7 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
         )
     zval = check_solution(z.value, "cvxpy/clarabel")
     y = eq.dual_value
-    res = residuals(A, b, H, zval, None if y is None else np.asarray(y))
+    res = kkt_residuals(A, b, H, zval, None if y is None else np.asarray(y))
     iterations = int(prob.solver_stats.num_iters or 0)
     info = _clarabel_info(prob)
     if info is not None:

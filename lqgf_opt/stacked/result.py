@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from ..exceptions import SolverError
 from .structure import StackedStructure
 
-__all__ = ["StackedResult", "make_result", "check_solution", "residuals"]
+__all__ = ["StackedResult", "make_result", "check_solution", "kkt_residuals"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +145,7 @@ def check_solution(z: np.ndarray, label: str) -> np.ndarray:
     return z
 
 
-def residuals(
+def kkt_residuals(
     A: sp.spmatrix, b: np.ndarray, H: sp.spmatrix, z: np.ndarray, y: np.ndarray | None
 ) -> dict[str, float | None]:
     """Recomputed primal and stationarity residuals of ``min z'Hz s.t. A z = b``.

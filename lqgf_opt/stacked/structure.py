@@ -40,7 +40,7 @@ response of u_t to a unit impulse in e_s)::
 
     X_{t,g} = A_{t-1} X_{t-1,g} + B_{t-1} U_{t-1,g} + [t = entry_g] G_g   (dynamics)
     Lam_{t,s} = Lam_{t,s+1} A_s + Y_{t,s} C_s,   Lam_{t,t+1} = 0          (purified outputs)
-    U_{t,e_s} = Lam_{t,s} G_{e_s},   U_{t,v_s} = Y_{t,s} G_{v_s}          (policy, noise groups)
+    U_{t,e_s} = Lam_{t,s} G_{e_s},   U_{t,v_s} = Y_{t,s} G_{v_s}          (policy, eta groups)
     U_{t,j} free for t >= tau_j                                           (policy, portions)
 
 Causality is the set of structural zeros: a response is a variable only from
@@ -57,10 +57,16 @@ t, in global column order), then for t < T ``U_t`` (m x W^u_t), ``Lam_t`` (m x
 n(t+1): Lam_{t,0..t} side by side) and ``Y_t`` (m x k(t+1)).  Each slab is
 stored column-major, so one column of a slab is the response to one zeta
 entry.  Constraint rows are likewise time-major: ``dyn_t`` (n x W^x_t),
-``lam_t`` (m x n(t+1)) and ``link_t`` (m x the noise-group columns of U_t).
+``lam_t`` (m x n(t+1)) and ``link_t`` (m x the eta-group columns of U_t).  The *eta groups* are
+init, unforecast and noise: the primitives the policy sees only through the
+purified outputs.
 
 Everything is assembled with vectorised index arithmetic into
-``scipy.sparse`` matrices; nothing dense of size nz is formed.
+``scipy.sparse`` matrices; nothing dense of size nz is formed.  Further
+constraints on the responses (chance constraints, energy budgets) are rows
+on the positions given by :meth:`StackedStructure.x_index` and
+:meth:`StackedStructure.u_index`, appended to the equality rows as cone
+blocks (see :func:`lqgf_opt.stacked.clarabel_qp.solve_qp`).
 """
 
 from __future__ import annotations
@@ -145,9 +151,9 @@ class StackedStructure:
         entry step a for probe_p), number of columns and first global column.
     group_xstart, group_ustart, group_entry : ndarray of int, shape (G,)
         First step with a state response, first step with an input response,
-        step at which ``G_g`` enters the state (-1: never, noise groups).
+        step at which ``G_g`` enters the state (-1: never, the noise groups).
     group_sqrt : tuple of ndarray
-        ``G_g``: (n, r_g) for state impulses, (k, r_g) for noise groups.
+        ``G_g``: (n, r_g) for state impulses, (k, r_g) for the noise groups.
     col_group, col_xstart, col_ustart, col_entry : ndarray of int, shape (Z,)
         Per global column.
     Gx : ndarray, shape (n, Z)
@@ -160,7 +166,7 @@ class StackedStructure:
         Position of a column in slab X_t, -1 if absent.
     posU : ndarray of int, shape (T, Z)
     Wx, Wu, nlink : ndarray of int
-        Slab widths; ``nlink[t]`` noise-group (init/unforecast/noise) columns in U_t.
+        Slab widths; ``nlink[t]``: eta-group (init, unforecast, noise) columns in U_t.
     offX, offU, offL, offY : ndarray of int
         Offsets of the slabs in z.
     rowD, rowL, rowK : ndarray of int
@@ -477,9 +483,9 @@ def build_structure(
     posU = np.where(maskU, np.cumsum(maskU, axis=1) - 1, -1)
     Wx = maskX.sum(axis=1).astype(np.int64)
     Wu = maskU.sum(axis=1).astype(np.int64)
-    is_noise_col = np.isin(group_kind[col_group], (INIT, UNFORECAST, NOISE))
-    nlink = (maskU & is_noise_col[None, :]).sum(axis=1).astype(np.int64)
-    # noise-group columns precede every other column (global order), so they are
+    is_eta_col = np.isin(group_kind[col_group], (INIT, UNFORECAST, NOISE))
+    nlink = (maskU & is_eta_col[None, :]).sum(axis=1).astype(np.int64)
+    # eta-group columns precede every other column (global order), so they are
     # the first nlink[t] columns of U_t; the link rows rely on this.
 
     # slab sizes, time-major: X_t, U_t, Lam_t, Y_t
