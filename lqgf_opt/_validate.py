@@ -140,7 +140,8 @@ def check_covariance(
 ) -> np.ndarray:
     """Check symmetry and semi-definiteness of a stack of square matrices.
 
-    Returns the symmetrised stack.  ``definite=True`` asks for positive
+    Returns the symmetrised stack, with eigenvalues that round-off pushed
+    slightly below zero clipped to zero.  ``definite=True`` asks for positive
     definiteness (used for R).  ``index`` relabels the leading axis in
     messages (for sparse portions).
     """
@@ -181,6 +182,14 @@ def check_covariance(
                 f"{where(i)}: must be positive semidefinite, smallest eigenvalue is "
                 f"{eig[i, 0]:.3g} (relative tolerance {PSD_RTOL:g})"
             )
+        # Round-off can leave eigenvalues slightly below zero: project those
+        # matrices onto the PSD cone so every route sees a valid covariance.
+        neg = np.nonzero(eig[:, 0] < 0)[0]
+        if neg.size:
+            lam, U = np.linalg.eigh(sym[neg])
+            fixed = (U * np.clip(lam, 0.0, None)[:, None, :]) @ np.swapaxes(U, 1, 2)
+            sym = sym.copy()
+            sym[neg] = 0.5 * (fixed + np.swapaxes(fixed, 1, 2))
     return sym if mats.ndim == 3 else sym[0]
 
 

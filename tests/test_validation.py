@@ -168,3 +168,14 @@ def test_bad_problem_dict(data, exc, fragment):
     with pytest.raises(exc) as info:
         parse_problem(data)
     assert fragment in str(info.value)
+
+
+def test_round_off_negative_eigenvalues_are_clipped():
+    v = np.array([[1.0], [1.0 + 1e-9]])
+    X = v @ v.T - 1e-12 * np.eye(2)  # smallest eigenvalue -1e-12: within tolerance
+    s = make(X=X)
+    # clipped to zero; re-diagonalising the rebuilt matrix may show round-off again
+    assert np.linalg.eigvalsh(s.X).min() >= -1e-15 * np.abs(s.X).max()
+    assert np.linalg.eigvalsh(s.X).min() > np.linalg.eigvalsh(0.5 * (X + X.T)).min()
+    # the projection moves the matrix by no more than the clipped eigenvalue
+    np.testing.assert_allclose(s.X, X, rtol=0, atol=2e-12)
