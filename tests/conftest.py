@@ -90,3 +90,45 @@ def scalar_r1() -> Problem:
 @pytest.fixture(scope="session")
 def scalar_r100() -> Problem:
     return load_problem(EXAMPLES / "scalar_R100.json")
+
+
+def random_case(seed, *, n=3, m=2, k=2, T=8, time_varying=True, V_zero=False, tW_zero=False,
+                   rank_def=False, singular_Q=False, max_lag=3):
+    """A seeded random problem with an explicit forecast (portions at random lags)."""
+    rng = np.random.default_rng(seed)
+    if V_zero:
+        k = n
+
+    def psd(rank, size):
+        G = rng.normal(size=(size, rank))
+        return G @ G.T
+
+    def seq(make):
+        return [make() for _ in range(T)] if time_varying else make()
+
+    def stable():
+        M = rng.normal(size=(n, n))
+        return M * (rng.uniform(0.7, 1.1) / max(abs(np.linalg.eigvals(M))))
+
+    A = seq(stable)
+    B = seq(lambda: rng.normal(size=(n, m)))
+    Q = seq(lambda: psd(n - 1 if singular_Q else n, n))
+    R = seq(lambda: psd(m, m) + 0.3 * np.eye(m))
+    X = psd(n, n)
+    if V_zero:
+        C, V = np.eye(n), np.zeros((n, n))
+    elif time_varying:
+        C = [rng.normal(size=(k, n)) for _ in range(T + 1)]
+        V = [psd(k, k) + 0.1 * np.eye(k) for _ in range(T + 1)]
+    else:
+        C, V = rng.normal(size=(k, n)), psd(k, k) + 0.1 * np.eye(k)
+    system = LQGSystem.create(A, B, C, Q, R, X, V, horizon=T, QT=psd(n, n))
+    unforecast = [np.zeros((n, n)) if tW_zero else psd(n, n) * 0.5 for _ in range(T)]
+    portions = []
+    for t in range(T):
+        top = min(max_lag, t)
+        lags = sorted(rng.choice(np.arange(top + 1), size=rng.integers(1, top + 2), replace=False).tolist())
+        for lag in lags:
+            r = int(rng.integers(1, n + 1)) if rank_def else n
+            portions.append((t, t - lag, psd(r, n) * 0.5))
+    return Problem(system, Forecast.explicit(unforecast, portions, horizon=T), name=f"random-{seed}")

@@ -12,57 +12,14 @@ from lqgf_opt import Forecast, LQGSystem, Problem, ValidationError, load_problem
 from lqgf_opt.evaluation import evaluate_linear, evaluate_policies, exact_cost, forecast_value
 from lqgf_opt.policies import LinearPolicy, default_policy_names, linear_policy
 
+from conftest import random_case as random_problem
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 # The exact evaluator and the closed form are two exact computations of the same number
 # (covariance propagation of the joint state vs Riccati/Kalman traces); they may differ
 # only by accumulated round-off, far below this.
 REL = 1e-10
-
-
-def random_problem(seed, *, n=3, m=2, k=2, T=8, time_varying=True, V_zero=False, tW_zero=False,
-                   rank_def=False, singular_Q=False, max_lag=3):
-    """A seeded random problem with an explicit forecast (portions at random lags)."""
-    rng = np.random.default_rng(seed)
-    if V_zero:
-        k = n
-
-    def psd(rank, size):
-        G = rng.normal(size=(size, rank))
-        return G @ G.T
-
-    steps = T if time_varying else 1
-
-    def seq(make):
-        mats = [make() for _ in range(steps)]
-        return mats if time_varying else mats[0]
-
-    def stable():
-        M = rng.normal(size=(n, n))
-        return M * (rng.uniform(0.7, 1.1) / max(abs(np.linalg.eigvals(M))))
-
-    A = seq(stable)
-    B = seq(lambda: rng.normal(size=(n, m)))
-    Q = seq(lambda: psd(n - 1 if singular_Q else n, n))
-    R = seq(lambda: psd(m, m) + 0.3 * np.eye(m))
-    X = psd(n, n)
-    if V_zero:
-        C = np.eye(n)
-        V = np.zeros((n, n))
-    else:
-        C = [rng.normal(size=(k, n)) for _ in range(T + 1)] if time_varying else rng.normal(size=(k, n))
-        V = [psd(k, k) + 0.1 * np.eye(k) for _ in range(T + 1)] if time_varying else psd(k, k) + 0.1 * np.eye(k)
-    system = LQGSystem.create(A, B, C, Q, R, X, V, horizon=T, QT=psd(n, n))
-    unforecast = [np.zeros((n, n)) if tW_zero else psd(n, n) * 0.5 for _ in range(T)]
-    portions = []
-    for t in range(T):
-        lags = sorted(rng.choice(np.arange(min(max_lag, t) + 1), size=rng.integers(1, min(max_lag, t) + 2),
-                                 replace=False).tolist()) if t else [0]
-        for lag in lags:
-            r = int(rng.integers(1, n + 1)) if rank_def else n
-            portions.append((t, t - lag, psd(r, n) * 0.5))
-    forecast = Forecast.explicit(unforecast, portions, horizon=T)
-    return Problem(system, forecast, name=f"random-{seed}")
 
 
 def example(name):
