@@ -22,7 +22,7 @@ from .exceptions import DimensionError, ForecastError, ValidationError
 if TYPE_CHECKING:
     from .solution import Solution
 
-__all__ = ["Policy", "OnlineController"]
+__all__ = ["Policy", "BatchedPolicy", "OnlineController"]
 
 
 @runtime_checkable
@@ -41,7 +41,47 @@ class Policy(Protocol):
     def step(self, y: np.ndarray, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray: ...
 
 
-class OnlineController:
+class BatchedPolicy:
+    """Shape and horizon checks shared by the runnable policies of lqgf-opt.
+
+    Subclasses set ``_T`` and call :meth:`_start` from ``reset``,
+    :meth:`_check_step` at the top of ``step`` and :meth:`_vector` on every
+    array they are handed.
+    """
+
+    _batch: int | None = None
+    _t: int = 0
+    _T: int = 0
+
+    @property
+    def t(self) -> int:
+        """The next step to be taken (0 after ``reset``)."""
+        return self._t
+
+    def _start(self, batch: int | None) -> tuple[int, ...]:
+        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, (int, np.integer))
+                                  or batch < 1):
+            raise ValidationError(f"batch: must be a positive integer or None, found {batch!r}")
+        self._batch = None if batch is None else int(batch)
+        self._t = 0
+        return () if batch is None else (int(batch),)
+
+    def _vector(self, value, size: int, name: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        want = (size,) if self._batch is None else (self._batch, size)
+        if arr.shape != want:
+            raise DimensionError(f"{name}: expected shape {want}, found {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValidationError(f"{name}: contains NaN or inf")
+        return arr
+
+    def _check_step(self) -> int:
+        if self._t >= self._T:
+            raise DimensionError(f"step: the horizon T={self._T} is reached; call reset()")
+        return self._t
+
+
+class OnlineController(BatchedPolicy):
     """Run a closed-form :class:`~lqgf_opt.Solution` online.
 
     Parameters
@@ -74,14 +114,10 @@ class OnlineController:
     # ------------------------------------------------------------------ state
     def reset(self, batch: int | None = None) -> None:
         """Start a new run at t = 0 with x-hat_{0|-1} = 0 and no revealed forecast."""
-        if batch is not None and (isinstance(batch, bool) or int(batch) != batch or batch < 1):
-            raise ValidationError(f"batch: must be a positive integer or None, found {batch!r}")
-        self._batch = None if batch is None else int(batch)
-        shape = (self._n,) if batch is None else (int(batch), self._n)
-        self._xpred = np.zeros(shape)
-        self._xhat = np.zeros(shape)
+        lead = self._start(batch)
+        self._xpred = np.zeros(lead + (self._n,))
+        self._xhat = np.zeros(lead + (self._n,))
         self._known: dict[int, np.ndarray] = {}
-        self.t = 0
 
     @property
     def x_hat(self) -> np.ndarray:
@@ -99,15 +135,6 @@ class OnlineController:
         return np.zeros_like(self._xpred) if val is None else val.copy()
 
     # ------------------------------------------------------------------ step
-    def _vector(self, value, size: int, name: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        want = (size,) if self._batch is None else (self._batch, size)
-        if arr.shape != want:
-            raise DimensionError(f"{name}: expected shape {want}, found {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValidationError(f"{name}: contains NaN or inf")
-        return arr
-
     def step(self, y, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
         """Consume y_t and the portions revealed at t; return u_t.
 
@@ -130,9 +157,7 @@ class OnlineController:
         DimensionError
             Wrong shapes; or the horizon is already reached.
         """
-        t = self.t
-        if t >= self._T:
-            raise DimensionError(f"step: the horizon T={self._T} is reached; call reset()")
+        t = self._check_step()
         sol = self.solution
         y = self._vector(y, self._k, f"y[{t}]")
         declared = self._declared[t]
@@ -167,5 +192,5 @@ class OnlineController:
             xnext = xnext + dt
         self._xhat = xhat
         self._xpred = xnext
-        self.t = t + 1
+        self._t = t + 1
         return u

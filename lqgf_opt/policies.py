@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
-from .controller import OnlineController, Policy
+from .controller import BatchedPolicy, OnlineController, Policy
 from .exceptions import DimensionError, ForecastError, ValidationError
 from .forecast import Forecast
 from .system import LQGSystem
@@ -651,37 +651,7 @@ def resolve_policy(
 
 
 # ---------------------------------------------------------------------- runnable policies
-class _Batched:
-    """Shape checks shared by the runnable policies below."""
-
-    _batch: int | None
-    _t: int
-    _T: int
-
-    def _start(self, batch: int | None) -> tuple[int, ...]:
-        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, (int, np.integer))
-                                  or batch < 1):
-            raise ValidationError(f"batch: must be a positive integer or None, found {batch!r}")
-        self._batch = None if batch is None else int(batch)
-        self._t = 0
-        return () if batch is None else (int(batch),)
-
-    def _vector(self, value: Any, size: int, name: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        want = (size,) if self._batch is None else (self._batch, size)
-        if arr.shape != want:
-            raise DimensionError(f"{name}: expected shape {want}, found {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValidationError(f"{name}: contains NaN or inf")
-        return arr
-
-    def _check_step(self) -> int:
-        if self._t >= self._T:
-            raise DimensionError(f"step: the horizon T={self._T} is reached; call reset()")
-        return self._t
-
-
-class LinearController(_Batched):
+class LinearController(BatchedPolicy):
     """Run a :class:`LinearPolicy` step by step (the :class:`lqgf_opt.Policy` protocol).
 
     Portions are handed in according to ``policy.schedule``
@@ -764,7 +734,7 @@ class LinearController(_Batched):
         return u
 
 
-class TruncatedController(_Batched):
+class TruncatedController(BatchedPolicy):
     """``truncated-<h>``: the optimal law of ``forecast.truncated(h)``, made causal.
 
     Portions arrive at their true reveal time tau; the controller withholds a
@@ -835,7 +805,7 @@ class TruncatedController(_Batched):
         return u
 
 
-class EarliestController(_Batched):
+class EarliestController(BatchedPolicy):
     """``earliest``: the optimal law with every portion revealed at tau = 0.
 
     Clairvoyant: :meth:`reveal_schedule` asks for every portion at t = 0, so
