@@ -34,6 +34,11 @@ class Policy(Protocol):
     t = 0..T-1 with y_t, shape (k,) or (batch, k), and ``revealed``, a mapping
     from a disturbance index i >= t to the sum of the portions of w_i revealed
     at t, shape (n,) or (batch, n).  It returns u_t, shape (m,) or (batch, m).
+
+    Optional members that the simulator honours: ``reveal_schedule(forecast)``,
+    an int array with the step at which each portion is to be handed in
+    (default ``forecast.tau``; the ``earliest`` bound asks for 0), and
+    ``x_hat``, the current estimate (recorded in Monte Carlo trajectories).
     """
 
     def reset(self, batch: int | None = None) -> None: ...
