@@ -58,22 +58,20 @@ def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
     P[T] = system.QT
     same = same_as_next(A, B, Q[:T], R)  # same[t]: data of step t equals step t+1
     run_lo, run_hi = data_runs(same, T)
-    BT = np.ascontiguousarray(np.swapaxes(B, 1, 2))
-    AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
-    # per-step matrices as Python lists: indexing a list is much cheaper
-    Al, Bl, ATl, BTl, Ql, Rl = list(A), list(B), list(AT), list(BT), list(Q), list(R)
+    # Z_t = [A_t B_t]' P_{t+1} [A_t B_t] gives A'PA, B'PA and B'PB in two products.
+    AB = np.concatenate([A, B], axis=2)
+    ABl, ABTl = list(AB), list(np.ascontiguousarray(np.swapaxes(AB, 1, 2)))
+    Ql, Rl = list(Q), list(R)  # list indexing is much cheaper than array indexing
     t = T - 1
     while t >= 0:
-        P1 = P[t + 1]
-        P1A = P1 @ Al[t]
-        BtPA = BTl[t] @ P1A
-        S = Rl[t] + (BTl[t] @ P1) @ Bl[t]
-        # S is positive definite because R_t is; LAPACK posv keeps the per-step
-        # overhead low (this loop is the sequential bottleneck).
-        _, G, info = dposv(S, BtPA)
+        Z = (ABTl[t] @ P[t + 1]) @ ABl[t]
+        BtPA = Z[n:, :n]
+        # S = R + B'PB is positive definite because R_t is; LAPACK posv keeps the
+        # per-step overhead low (this loop is the sequential bottleneck).
+        _, G, info = dposv(Rl[t] + Z[n:, n:], BtPA)
         if info != 0:
             raise SolverError(f"Riccati step t={t}: R_t + B_t' P_(t+1) B_t is not positive definite")
-        Pt = Ql[t] + ATl[t] @ P1A - BtPA.T @ G
+        Pt = Ql[t] + Z[:n, :n] - BtPA.T @ G
         Pt = 0.5 * (Pt + Pt.T)
         P[t] = Pt
         if shortcut and t % CHECK_EVERY == 0 and run_lo[t] < t:
@@ -86,6 +84,7 @@ def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
                 t = lo
         t -= 1
     # Everything else follows from P in batched form.
+    BT = np.swapaxes(B, 1, 2)
     P1 = P[1:]
     BtP = BT @ P1
     S = R + BtP @ B
