@@ -18,8 +18,8 @@ import numpy as np
 
 from lqgf_opt import Forecast, LQGSystem, load_problem, solve
 from lqgf_opt.coupling import coupling
-from lqgf_opt.kalman import kalman_covariances
-from lqgf_opt.riccati import riccati
+from lqgf_opt.kalman import covariance_recursions, filter_member, kalman_covariances
+from lqgf_opt.riccati import dual_member, riccati
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -62,15 +62,20 @@ def main() -> None:
     solve(robot)  # warm-up
     t_robot = median_time(lambda: solve(robot), args.repeats)
     r = riccati(s)
+    members = lambda: [dual_member(s), filter_member(s.A, s.C, s.V, s.X, f.unforecast),
+                       filter_member(s.A, s.C, s.V, s.X, f.total)]
     parts = {
-        "riccati": median_time(lambda: riccati(s), args.repeats),
-        "kalman (both filters)": median_time(
+        "Riccati + both filters (one loop)": median_time(
+            lambda: covariance_recursions(members(), definite=[True, False, False]), args.repeats),
+        "coupling / N0 / feedforward": median_time(
+            lambda: coupling(r.P, r.Acl, r.Lam, r.F, f.t, f.tau), args.repeats),
+        "(riccati alone)": median_time(lambda: riccati(s), args.repeats),
+        "(both filters alone)": median_time(
             lambda: kalman_covariances(s.A, s.C, s.V, s.X, f.unforecast, f.total), args.repeats),
-        "coupling / N0": median_time(lambda: coupling(r.P, r.Acl, r.Lam, r.F, f.t, f.tau), args.repeats),
     }
     print(f"robot T=50 H=5: solve median {t_robot * 1e3:.3f} ms (target <= 2 ms)")
     for name, val in parts.items():
-        print(f"    {name:<24s}{val * 1e3:8.3f} ms")
+        print(f"    {name:<36s}{val * 1e3:8.3f} ms")
 
     res = {}
     for tv in (False, True):

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
+from .exceptions import SolverError
 
 __all__ = ["FilterResult", "kalman_covariances", "INNOVATION_RTOL"]
 
@@ -94,45 +95,95 @@ def kalman_covariances(
     :mod:`lqgf_opt._recursion`); the result is bitwise what
     ``shortcut=False`` gives.
     """
+    members = [filter_member(A, C, V, X, W) for W in Wpred]
+    Sp, S, L = covariance_recursions(members, shortcut=shortcut)
+    k = C.shape[1]
+    return [FilterResult(Sigma_pred=Sp[g], Sigma=S[g], L=L[g][:, :, :k]) for g in range(len(Wpred))]
+
+
+def filter_member(A, C, V, X, W) -> tuple[np.ndarray, ...]:
+    """Data of one filter for :func:`covariance_recursions`: (C, V, A, W, X0)."""
+    return (np.asarray(C, float), np.asarray(V, float), np.asarray(A, float), np.asarray(W, float),
+            np.asarray(X, float))
+
+
+def _pad(C: np.ndarray, V: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pad outputs to k rows with zero rows of C and unit noise: they carry no information."""
+    extra = k - C.shape[1]
+    if extra == 0:
+        return C, V
+    Cp = np.concatenate([C, np.zeros((C.shape[0], extra, C.shape[2]))], axis=1)
+    Vp = np.zeros((V.shape[0], k, k))
+    Vp[:, : V.shape[1], : V.shape[1]] = V
+    Vp[:, V.shape[1]:, V.shape[1]:] = np.eye(extra)
+    return Cp, Vp
+
+
+def covariance_recursions(members, *, shortcut: bool = True, definite=None):
+    """Run several Riccati-type covariance recursions in one batched loop.
+
+    Each member is ``(C, V, A, W, X0)`` with C (S+1, k_g, n), V (S+1, k_g, k_g),
+    A (S, n, n), W (S, n, n), X0 (n, n).  Step j updates with (C_j, V_j) and
+    predicts with (A_j, W_j); step S only updates.  The control Riccati
+    recursion is such a member too, for the dual system (see
+    :func:`lqgf_opt.riccati.dual_member`), so the solver runs it together with
+    the filters and pays the per-step overhead once.
+
+    ``definite[g]`` marks a member whose innovation covariance is positive
+    definite by construction (the control recursion: R_t + B_t' P B_t with
+    R_t > 0); it is always solved exactly, never by the pseudo-inverse path.
+
+    Returns
+    -------
+    Sp, S, L : arrays (G, S+1, n, n), (G, S+1, n, n), (G, S+1, n, kmax)
+        Predicted and updated covariances and gains; gains of members with
+        fewer outputs are zero-padded on the right.
+    """
+    kmax = max(m[0].shape[1] for m in members)
+    padded = [_pad(m[0], m[1], kmax) for m in members]
+    C = np.stack([p[0] for p in padded], axis=1)          # (S+1, G, k, n), time first
+    V = np.stack([p[1] for p in padded], axis=1)
+    A = np.stack([m[2] for m in members], axis=1)          # (S, G, n, n)
+    W = np.stack([m[3] for m in members], axis=1)
     T = A.shape[0]
-    n, k = C.shape[2], C.shape[1]
-    G = len(Wpred)
-    W = np.stack(Wpred)
-    Sp_all = np.empty((G, T + 1, n, n))
-    S_all = np.empty((G, T + 1, n, n))
-    L_all = np.empty((G, T + 1, n, k))
-    CT = np.ascontiguousarray(np.swapaxes(C, 1, 2))
-    AT = np.ascontiguousarray(np.swapaxes(A, 1, 2))
+    G, k, n = C.shape[1], C.shape[2], C.shape[3]
+    Sp_all = np.empty((T + 1, G, n, n))
+    S_all = np.empty((T + 1, G, n, n))
+    L_all = np.empty((T + 1, G, n, k))
+    CT = np.ascontiguousarray(np.swapaxes(C, 2, 3))
+    AT = np.ascontiguousarray(np.swapaxes(A, 2, 3))
     # Round-off scale of the innovation covariance at step t, from the stored
     # Sigma_{t-1|t-2} and Sigma_{t|t-1} (only needed on the singular path).
-    c2 = np.sum(C * C, axis=(1, 2))
-    a2 = np.sum(A * A, axis=(1, 2))
-    vnorm = np.abs(V).sum(axis=(1, 2))
+    c2 = np.sum(C * C, axis=(2, 3))
+    a2 = np.sum(A * A, axis=(2, 3))
+    vnorm = np.abs(V).sum(axis=(2, 3))
     wnorm = np.abs(W).sum(axis=(2, 3))
 
     def tolerance(t: int) -> np.ndarray:
-        scale = np.trace(Sp_all[:, t], axis1=1, axis2=2)
+        scale = np.trace(Sp_all[t], axis1=1, axis2=2)
         if t > 0:
-            scale = scale + a2[t - 1] * np.trace(Sp_all[:, t - 1], axis1=1, axis2=2) + wnorm[:, t - 1]
+            scale = scale + a2[t - 1] * np.trace(Sp_all[t - 1], axis1=1, axis2=2) + wnorm[t - 1]
         return INNOVATION_RTOL * (c2[t] * scale + vnorm[t])
 
-    # S^y_t >= V_t >= lambda_min(V_t) I: a well-conditioned V_t makes every
-    # innovation covariance safely positive definite, and the pivot test can be
-    # skipped (the common case).
-    vmin = np.linalg.eigvalsh(0.5 * (V + np.swapaxes(V, 1, 2)))[:, 0]
-    v_safe = (vmin > np.sqrt(INNOVATION_RTOL) * vnorm).tolist()
-    # same[t]: the data used by step t (C_t, V_t, A_t, Wpred_t) equals step t+1's
-    same = same_as_next(C[:T], V[:T], A, *W)
+    # same[t]: the data used by step t (C_t, V_t, A_t, W_t of every member) equals step t+1's
+    same = same_as_next(C[:T], V[:T], A, W)
     run_lo, run_hi = data_runs(same, T)
-    Sp_all[:, 0] = X
-    Sp_by_t = np.swapaxes(Sp_all, 0, 1)  # view, time first
+    # S^y_t >= V_t >= lambda_min(V_t) I: a well-conditioned V_t makes every
+    # innovation covariance safely positive definite and the pivot test can be
+    # skipped (the common case).  V is constant over a run: one eigenproblem per run.
+    firsts = np.append(np.unique(run_lo), T)
+    Vf = V[firsts]
+    vmin_first = np.linalg.eigvalsh(0.5 * (Vf + np.swapaxes(Vf, 2, 3)))[..., 0]
+    vmin = np.concatenate([vmin_first[np.searchsorted(firsts, run_lo)], vmin_first[-1:]])
+    definite = np.zeros(G, dtype=bool) if definite is None else np.asarray(definite, dtype=bool)
+    v_safe = np.all((vmin > np.sqrt(INNOVATION_RTOL) * vnorm) | definite, axis=1).tolist()
+    Sp_all[0] = np.stack([m[4] for m in members])
     Xs = np.empty((G, k, n))
     # per-step matrices as Python lists: indexing a list is much cheaper
-    Cl, CTl, Vl, Al, ATl = list(C), list(CT), list(V), list(A), list(AT)
-    Wl = list(np.swapaxes(W, 0, 1))
+    Cl, CTl, Vl, Al, ATl, Wl = list(C), list(CT), list(V), list(A), list(AT), list(W)
     t = 0
     while t <= T:
-        Sp = Sp_all[:, t]
+        Sp = Sp_all[t]
         CSp = Cl[t] @ Sp
         Sy = CSp @ CTl[t] + Vl[t]
         failed = False
@@ -143,34 +194,38 @@ def kalman_covariances(
             failed = failed or info != 0
         if v_safe[t] and not failed:
             St = Sp - CSp.transpose(0, 2, 1) @ Xs
-            L_all[:, t] = Xs.transpose(0, 2, 1)
+            L_all[t] = Xs.transpose(0, 2, 1)
         else:
             tol = tolerance(t)
-            singular = [g for g, (chol, info) in enumerate(chols)
-                        if info != 0 or chol.diagonal().min() ** 2 <= tol[g]]
+            for g, (chol, info) in enumerate(chols):
+                if definite[g] and info != 0:
+                    raise SolverError(f"step {t} of recursion {g}: the matrix to factor is not "
+                                      "positive definite")
+            singular = [g for g, (chol, info) in enumerate(chols) if not definite[g]
+                        and (info != 0 or chol.diagonal().min() ** 2 <= tol[g])]
             Xs[singular] = 0.0  # replaced below; keeps the batched product finite
-            L_all[:, t] = Xs.transpose(0, 2, 1)
+            L_all[t] = Xs.transpose(0, 2, 1)
             St = Sp - CSp.transpose(0, 2, 1) @ Xs
             for g in singular:
-                L_all[g, t], St[g] = _update_singular(Sp[g], Cl[t], Vl[t], tol[g])
-        S_all[:, t] = St
+                L_all[t, g], St[g] = _update_singular(Sp[g], Cl[t][g], Vl[t][g], tol[g])
+        S_all[t] = St
         if t == T:
             break
         Snext = Al[t] @ St @ ATl[t] + Wl[t]
-        Sp_all[:, t + 1] = 0.5 * (Snext + Snext.transpose(0, 2, 1))
+        Sp_all[t + 1] = 0.5 * (Snext + Snext.transpose(0, 2, 1))
         if shortcut and t % CHECK_EVERY == 0 and run_hi[t] > t:
             lo, hi = run_lo[t], run_hi[t]
             # The input of step t+1 is (Sigma_{t+1|t}, Sigma_{t|t-1}) and data_{t+1}.  If it
             # equals the input of step t+1-p, with the data constant from t-p on, every
             # later step of the run repeats the one p steps earlier.
-            p = period(Sp_by_t, t + 1, range(-1, -min(MAX_PERIOD, t - lo) - 1, -1))
-            if p and np.array_equal(Sp_by_t[t], Sp_by_t[t - p]):
+            p = period(Sp_all, t + 1, range(-1, -min(MAX_PERIOD, t - lo) - 1, -1))
+            if p and np.array_equal(Sp_all[t], Sp_all[t - p]):
                 j = np.arange(t + 1, hi + 1)
                 src = j - p * ((j - t - 1) // p + 1)
-                S_all[:, j] = S_all[:, src]
-                L_all[:, j] = L_all[:, src]
-                Sp_by_t[j + 1] = Sp_by_t[src + 1]
+                S_all[j] = S_all[src]
+                L_all[j] = L_all[src]
+                Sp_all[j + 1] = Sp_all[src + 1]
                 t = hi
         t += 1
     S_all = 0.5 * (S_all + np.swapaxes(S_all, 2, 3))
-    return [FilterResult(Sigma_pred=Sp_all[g], Sigma=S_all[g], L=L_all[g]) for g in range(G)]
+    return np.swapaxes(Sp_all, 0, 1), np.swapaxes(S_all, 0, 1), np.swapaxes(L_all, 0, 1)

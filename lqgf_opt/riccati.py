@@ -13,13 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
-from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
-from .exceptions import SolverError
 from .system import LQGSystem
 
-__all__ = ["RiccatiResult", "riccati"]
+__all__ = ["RiccatiResult", "riccati", "riccati_gains", "dual_member"]
 
 
 @dataclass(frozen=True)
@@ -44,54 +41,52 @@ class RiccatiResult:
     Acl: np.ndarray
 
 
-def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
-    """Run the backward recursion.
+def dual_member(system: LQGSystem) -> tuple[np.ndarray, ...]:
+    """The control recursion as a filter recursion of the dual system, time reversed.
 
-    The loop is the only sequential part.  With ``shortcut`` (default), once
-    P cycles bit for bit over a stretch of identical step data the rest of
-    the stretch is copied (see :mod:`lqgf_opt._recursion`); the result is
-    bitwise identical to ``shortcut=False``.
+    Step j of the member is time t = T-1-j: "update" with (B_t', R_t), then
+    "predict" with (A_t', Q_t), starting from Q_T, so that its predicted
+    covariance after step j is P_{T-1-j}.  Step T only updates (with no
+    outputs) and is discarded.
     """
-    A, B, Q, R = system.A, system.B, system.Q, system.R
-    T, n = system.T, system.n
-    P = np.empty((T + 1, n, n))
-    P[T] = system.QT
-    same = same_as_next(A, B, Q[:T], R)  # same[t]: data of step t equals step t+1
-    run_lo, run_hi = data_runs(same, T)
-    # Z_t = [A_t B_t]' P_{t+1} [A_t B_t] gives A'PA, B'PA and B'PB in two products.
-    AB = np.concatenate([A, B], axis=2)
-    ABl, ABTl = list(AB), list(np.ascontiguousarray(np.swapaxes(AB, 1, 2)))
-    Ql, Rl = list(Q), list(R)  # list indexing is much cheaper than array indexing
-    t = T - 1
-    while t >= 0:
-        Z = (ABTl[t] @ P[t + 1]) @ ABl[t]
-        BtPA = Z[n:, :n]
-        # S = R + B'PB is positive definite because R_t is; LAPACK posv keeps the
-        # per-step overhead low (this loop is the sequential bottleneck).
-        _, G, info = dposv(Rl[t] + Z[n:, n:], BtPA)
-        if info != 0:
-            raise SolverError(f"Riccati step t={t}: R_t + B_t' P_(t+1) B_t is not positive definite")
-        Pt = Ql[t] + Z[:n, :n] - BtPA.T @ G
-        Pt = 0.5 * (Pt + Pt.T)
-        P[t] = Pt
-        if shortcut and t % CHECK_EVERY == 0 and run_lo[t] < t:
-            lo = run_lo[t]
-            # P_t == P_{t+p} with data_t..data_{t+p-1} equal: P_s = P_{s+p} down to the run's start
-            p = period(P, t, range(1, min(MAX_PERIOD, run_hi[t] - t + 1) + 1))
-            if p:
-                dst = np.arange(lo, t)
-                P[dst] = P[dst + p * ((t - dst + p - 1) // p)]
-                t = lo
-        t -= 1
-    # Everything else follows from P in batched form.
+    T, n, m = system.T, system.n, system.m
+    rev = slice(T - 1, None, -1)
+    C = np.concatenate([np.swapaxes(system.B[rev], 1, 2), np.zeros((1, m, n))])
+    V = np.concatenate([system.R[rev], np.eye(m)[None]])
+    return C, V, np.swapaxes(system.A[rev], 1, 2), system.Q[:T][rev], system.QT
+
+
+def riccati_gains(system: LQGSystem, P: np.ndarray) -> RiccatiResult:
+    """Gains, S, S^{-1}B', B S^{-1} B' and the closed loop from P, in batched form."""
+    A, B, R = system.A, system.B, system.R
     BT = np.swapaxes(B, 1, 2)
     P1 = P[1:]
-    BtP = BT @ P1
-    S = R + BtP @ B
+    S = R + BT @ P1 @ B
     S = 0.5 * (S + np.swapaxes(S, 1, 2))
-    F = np.linalg.solve(S, BT)
+    F = np.linalg.solve(S, BT)  # S is positive definite because R is
     K = -F @ P1 @ A
     Lam = B @ F
     Lam = 0.5 * (Lam + np.swapaxes(Lam, 1, 2))
     Acl = A + B @ K
     return RiccatiResult(P=P, K=K, S=S, F=F, Lam=Lam, Acl=Acl)
+
+
+def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
+    """Run the backward recursion.
+
+    It is run as the dual filter recursion (:func:`dual_member`) by
+    :func:`lqgf_opt.kalman.covariance_recursions`, which the solver also uses
+    to run it together with the filters.  With ``shortcut`` (default), once P
+    cycles bit for bit over a stretch of identical step data the rest of the
+    stretch is copied (see :mod:`lqgf_opt._recursion`); the result is bitwise
+    identical to ``shortcut=False``.
+
+    Raises
+    ------
+    SolverError
+        R_t + B_t' P_{t+1} B_t failed to factor (cannot happen for valid data).
+    """
+    from .kalman import covariance_recursions
+
+    Sp, _, _ = covariance_recursions([dual_member(system)], shortcut=shortcut, definite=[True])
+    return riccati_gains(system, Sp[0][::-1].copy())

@@ -6,9 +6,9 @@ import numpy as np
 
 from .coupling import coupling
 from .forecast import Forecast
-from .kalman import kalman_covariances
+from .kalman import FilterResult, covariance_recursions, filter_member
 from .problem import Problem
-from .riccati import riccati
+from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
 from .system import LQGSystem
 
@@ -64,11 +64,17 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
         raise TypeError("solve(system, forecast): forecast is required")
     forecast.check_against(system.T, system.n)
 
-    ric = riccati(system)
+    # The control recursion and both filters run in one batched loop.
     Wtot = forecast.total
-    filt, filt_cl = kalman_covariances(
-        system.A, system.C, system.V, system.X, forecast.unforecast, Wtot
+    s = system
+    Sp, Sg, Lg = covariance_recursions(
+        [dual_member(s), filter_member(s.A, s.C, s.V, s.X, forecast.unforecast),
+         filter_member(s.A, s.C, s.V, s.X, Wtot)],
+        definite=[True, False, False],
     )
+    ric = riccati_gains(s, Sp[0][::-1].copy())
+    filt = FilterResult(Sigma_pred=Sp[1], Sigma=Sg[1], L=Lg[1][:, :, : s.k])
+    filt_cl = FilterResult(Sigma_pred=Sp[2], Sigma=Sg[2], L=Lg[2][:, :, : s.k])
     cpl = coupling(ric.P, ric.Acl, ric.Lam, ric.F, forecast.t, forecast.tau)
 
     P = ric.P
