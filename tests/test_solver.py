@@ -247,3 +247,19 @@ def test_shortcut_with_piecewise_constant_data(robot):
     k1, = kalman_covariances(s.A, s.C, s.V, s.X, Wt)
     k2, = kalman_covariances(s.A, s.C, s.V, s.X, Wt, shortcut=False)
     assert np.array_equal(k1.Sigma, k2.Sigma) and np.array_equal(k1.L, k2.L)
+
+
+def test_solver_batched_loop_matches_standalone_recursions(robot):
+    """solve() runs the control recursion with both filters in one batched loop."""
+    prob = random_problem(21, time_varying=True, T=9, k=3)
+    for p in (robot, prob):
+        sol = solve(p)
+        s, f = p.system, p.forecast
+        r = riccati(s)
+        kf, kc = kalman_covariances(s.A, s.C, s.V, s.X, f.unforecast, f.total)
+        # same arithmetic per member; batching may only change BLAS blocking
+        assert_allclose(sol.P, r.P, rtol=1e-13, atol=0)
+        assert_allclose(sol.K, r.K, rtol=1e-12, atol=1e-14)
+        assert_allclose(sol.Sigma, kf.Sigma, rtol=1e-13, atol=1e-15)
+        assert_allclose(sol.L, kf.L, rtol=1e-12, atol=1e-14)
+        assert_allclose(sol.Sigma_classical, kc.Sigma, rtol=1e-13, atol=1e-15)
