@@ -97,3 +97,18 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert len(fig1["rows"]["R=1"]["N0"]) == 210 and np.isclose(fig1["rows"]["R=1"]["P"][0], (1 + 5 ** 0.5) / 2)
     report = (tmp_path / "REPORT.md").read_text()
     assert "## Errata and ambiguities" in report and "## Environment" in report and "FAIL" not in report
+
+
+@pytest.mark.slow
+def test_two_quick_runs_give_identical_claims(tmp_path):
+    """Determinism of the whole report: same numbers, whatever the worker count."""
+    outs = []
+    for i, workers in enumerate(("2", "1")):
+        out = tmp_path / f"run{i}"
+        res = subprocess.run([sys.executable, "-m", "lqgf_opt.cli", "reproduce", "--quick", "--out", str(out),
+                              "--workers", workers], capture_output=True, text=True, timeout=900)
+        assert res.returncode == 0, res.stderr[-2000:]
+        data = json.loads((out / "claims.json").read_text())
+        data.pop("run")  # date and timings only
+        outs.append(data)
+    assert outs[0] == outs[1]
