@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from lqgf_opt.exceptions import ProblemFileError
 from lqgf_opt.forecast import Forecast
 from lqgf_opt.problem import Problem, load_problem
 from lqgf_opt.solution import Solution
@@ -78,7 +79,12 @@ class Context:
     # ---------------------------------------------------------------- problems
     def example(self, name: str) -> Problem:
         """``"scalar_R1"``, ``"scalar_R100"`` or ``"robot"`` from ``examples/``."""
-        return self._memo(("example", name), lambda: load_problem(EXAMPLES / f"{name}.json"))
+        path = EXAMPLES / f"{name}.json"
+        if not path.is_file():
+            raise ProblemFileError(
+                f"{path}: the paper's example files are not here; run the reproduction from a "
+                "source checkout installed with: pip install -e '.[all]'")
+        return self._memo(("example", name), lambda: load_problem(path))
 
     def robot(self, weights: str = "Q=I, R=I", *, gamma: float = 0.5, alpha: float = 1.0,
               convention: str = "lookahead") -> Problem:
