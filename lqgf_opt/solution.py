@@ -77,8 +77,13 @@ class Solution:
     L : (T+1, n, k)          forecast-aware Kalman gains
     Sigma_classical : (T+1, n, n)  Sigma_t of the filter that ignores the forecast
     L_classical : (T+1, n, k)
+    F : (T, m, n)            S_t^{-1} B_t'
+    Acl : (T, n, n)          A_t + B_t K_t
     N0 : (K, n, n)           N_0 of portion k, aligned with ``forecast.t`` / ``forecast.tau``
     savings : (K,)           Tr((P_{t+1} - N_0) hat-W) per portion
+    M_i, M_j, M_stored       the coupling matrices M_{i,j} the forecast needs (use :meth:`M`)
+    ff_t, ff_i, ff_gain, ff_start
+                             feedforward gains G_{t,i}, sorted by (t, i) (use :meth:`feedforward`)
     """
 
     system: LQGSystem
