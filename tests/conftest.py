@@ -93,7 +93,7 @@ def scalar_r100() -> Problem:
 
 
 def random_case(seed, *, n=3, m=2, k=2, T=8, time_varying=True, V_zero=False, tW_zero=False,
-                   rank_def=False, singular_Q=False, max_lag=3):
+               rank_def=False, singular_Q=False, max_lag=3):
     """A seeded random problem with an explicit forecast (portions at random lags)."""
     rng = np.random.default_rng(seed)
     if V_zero:
