@@ -22,7 +22,7 @@ from .exceptions import DimensionError, ForecastError, ValidationError
 if TYPE_CHECKING:
     from .solution import Solution
 
-__all__ = ["Policy", "BatchedPolicy", "OnlineController"]
+__all__ = ["Policy", "BatchedPolicy", "LinearLoop", "OnlineController"]
 
 
 @runtime_checkable
@@ -86,7 +86,66 @@ class BatchedPolicy:
         return self._t
 
 
-class OnlineController(BatchedPolicy):
+class LinearLoop(BatchedPolicy):
+    """State and step shared by the filter + feedback + feedforward controllers.
+
+    Keeps x-hat_{t|t-1}, x-hat_t and the known forecast sums d_{i|t};
+    :meth:`_take` accumulates handed-in portions and :meth:`_advance` runs
+    the measurement update, the law and the prediction of one step.
+    """
+
+    _n: int
+
+    def _reset_state(self, batch: int | None) -> None:
+        lead = self._start(batch)
+        self._xpred = np.zeros(lead + (self._n,))
+        self._xhat = np.zeros(lead + (self._n,))
+        self._known: dict[int, np.ndarray] = {}
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """x-hat_t after the last step's measurement update (a copy)."""
+        return self._xhat.copy()
+
+    @property
+    def x_pred(self) -> np.ndarray:
+        """x-hat_{t|t-1}, the prediction for the next step (a copy)."""
+        return self._xpred.copy()
+
+    def known_forecast(self, i: int) -> np.ndarray:
+        """hat-w_{i|t}: the sum of the portions of w_i handed in so far (zeros if none)."""
+        val = self._known.get(int(i))
+        return np.zeros_like(self._xpred) if val is None else val.copy()
+
+    def _take(self, t: int, revealed: Mapping, allowed, what: str) -> None:
+        """Validate and accumulate the portions handed in at step t (keys must be in ``allowed``)."""
+        for i, val in revealed.items():
+            if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+                raise ForecastError(f"revealed: key {i!r} at step {t} is not an integer index")
+            i = int(i)
+            if i not in allowed:
+                raise ForecastError(f"revealed[{i}] at step {t}: no portion of w_{i} is {what}")
+            v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
+            self._known[i] = self._known[i] + v if i in self._known else v.copy()
+
+    def _advance(self, t, y, C, L, K, ff_idx, ff_gains, A, B, predict: bool) -> np.ndarray:
+        """x-hat_t, u_t = K x-hat_t - sum G d_i, then x-hat_{t+1|t} (adding hat-w_t if ``predict``)."""
+        xhat = self._xpred + (y - self._xpred @ C.T) @ L.T
+        u = xhat @ K.T
+        for i, G in zip(ff_idx.tolist(), ff_gains):
+            d = self._known.get(i)
+            if d is not None:
+                u = u - d @ G.T
+        dt = self._known.pop(t, None)
+        xnext = xhat @ A.T + u @ B.T
+        if predict and dt is not None:
+            xnext = xnext + dt
+        self._xhat, self._xpred = xhat, xnext
+        self._t = t + 1
+        return u
+
+
+class OnlineController(LinearLoop):
     """Run a closed-form :class:`~lqgf_opt.Solution` online.
 
     Parameters
@@ -116,28 +175,9 @@ class OnlineController(BatchedPolicy):
             self._declared[tau][i] = bool(z)
         self.reset()
 
-    # ------------------------------------------------------------------ state
     def reset(self, batch: int | None = None) -> None:
         """Start a new run at t = 0 with x-hat_{0|-1} = 0 and no revealed forecast."""
-        lead = self._start(batch)
-        self._xpred = np.zeros(lead + (self._n,))
-        self._xhat = np.zeros(lead + (self._n,))
-        self._known: dict[int, np.ndarray] = {}
-
-    @property
-    def x_hat(self) -> np.ndarray:
-        """x-hat_t after the last step's measurement update (a copy)."""
-        return self._xhat.copy()
-
-    @property
-    def x_pred(self) -> np.ndarray:
-        """x-hat_{t|t-1}, the prediction for the next step (a copy)."""
-        return self._xpred.copy()
-
-    def known_forecast(self, i: int) -> np.ndarray:
-        """hat-w_{i|t}: the sum of the portions of w_i revealed so far (zeros if none)."""
-        val = self._known.get(int(i))
-        return np.zeros_like(self._xpred) if val is None else val.copy()
+        self._reset_state(batch)
 
     # ------------------------------------------------------------------ step
     def step(self, y, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
@@ -167,35 +207,12 @@ class OnlineController(BatchedPolicy):
         y = self._vector(y, self._k, f"y[{t}]")
         declared = self._declared[t]
         revealed = {} if revealed is None else revealed
-        for i, val in revealed.items():
-            if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
-                raise ForecastError(f"revealed: key {i!r} at step {t} is not an integer index")
-            i = int(i)
-            if i not in declared:
-                raise ForecastError(
-                    f"revealed[{i}] at step {t}: no portion of w_{i} is declared with tau={t}"
-                )
-            v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
-            self._known[i] = self._known[i] + v if i in self._known else v.copy()
+        self._take(t, revealed, declared, f"declared with tau={t}")
         for i, is_zero in declared.items():
             if i not in revealed and not is_zero:
                 raise ForecastError(
                     f"revealed: portion (t={i}, tau={t}) is declared but was not handed in at step {t}"
                 )
-        C, L = sol.system.C[t], sol.L[t]
-        innov = y - self._xpred @ C.T
-        xhat = self._xpred + innov @ L.T
-        u = xhat @ sol.K[t].T
+        s = sol.system
         idx, gains = sol.feedforward(t)
-        for i, G in zip(idx.tolist(), gains):
-            d = self._known.get(i)
-            if d is not None:
-                u = u - d @ G.T
-        dt = self._known.pop(t, None)
-        xnext = xhat @ sol.system.A[t].T + u @ sol.system.B[t].T
-        if dt is not None:
-            xnext = xnext + dt
-        self._xhat = xhat
-        self._xpred = xnext
-        self._t = t + 1
-        return u
+        return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t], predict=True)

@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
-from .controller import BatchedPolicy, OnlineController, Policy
+from .controller import BatchedPolicy, LinearLoop, OnlineController, Policy
 from .exceptions import DimensionError, ForecastError, ValidationError
 from .forecast import Forecast
 from .system import LQGSystem
@@ -651,7 +651,7 @@ def resolve_policy(
 
 
 # ---------------------------------------------------------------------- runnable policies
-class LinearController(BatchedPolicy):
+class LinearController(LinearLoop):
     """Run a :class:`LinearPolicy` step by step (the :class:`lqgf_opt.Policy` protocol).
 
     Portions are handed in according to ``policy.schedule``
@@ -685,15 +685,7 @@ class LinearController(BatchedPolicy):
 
     def reset(self, batch: int | None = None) -> None:
         """Start a new run: x-hat_{0|-1} = 0, nothing handed in."""
-        lead = self._start(batch)
-        self._xpred = np.zeros(lead + (self._n,))
-        self._xhat = np.zeros(lead + (self._n,))
-        self._known: dict[int, np.ndarray] = {}
-
-    @property
-    def x_hat(self) -> np.ndarray:
-        """x-hat_t after the last measurement update (a copy)."""
-        return self._xhat.copy()
+        self._reset_state(batch)
 
     def reveal_schedule(self, forecast: Forecast | None = None) -> np.ndarray:
         """``policy.schedule``: the step at which each portion is to be handed in."""
@@ -712,25 +704,10 @@ class LinearController(BatchedPolicy):
         t = self._check_step()
         pol, sysm = self.policy, self.policy.system
         y = self._vector(y, self._k, f"y[{t}]")
-        for i, val in (revealed or {}).items():
-            if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or int(i) not in self._declared[t]:
-                raise ForecastError(f"revealed[{i!r}] at step {t}: no portion of w_{i} is scheduled for this step")
-            v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
-            i = int(i)
-            self._known[i] = self._known[i] + v if i in self._known else v.copy()
-        xhat = self._xpred + (y - self._xpred @ sysm.C[t].T) @ pol.L[t].T
-        u = xhat @ pol.K[t].T
+        self._take(t, revealed or {}, self._declared[t], "scheduled for this step")
         idx, gains = self._ff[t]
-        for i, G in zip(idx.tolist(), gains):
-            d = self._known.get(i)
-            if d is not None:
-                u = u - d @ G.T
-        dt = self._known.pop(t, None)
-        xnext = xhat @ sysm.A[t].T + u @ sysm.B[t].T
-        if pol.predict and dt is not None:
-            xnext = xnext + dt
-        self._xhat, self._xpred = xhat, xnext
-        self._t = t + 1
+        u = self._advance(t, y, sysm.C[t], pol.L[t], pol.K[t], idx, gains, sysm.A[t], sysm.B[t],
+                          predict=pol.predict)
         return u
 
 
