@@ -18,7 +18,6 @@ import argparse
 import os
 import platform
 import resource
-import statistics
 import time
 from pathlib import Path
 
@@ -29,16 +28,9 @@ from lqgf_opt import montecarlo as mc
 from lqgf_opt.evaluation import evaluate_linear, exact_cost
 from lqgf_opt.policies import default_policy_names, linear_policy
 
+from _timing import median_time
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 class _NoRNG:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
 import time
 import tracemalloc
 from pathlib import Path
@@ -21,16 +20,9 @@ from lqgf_opt.coupling import coupling
 from lqgf_opt.kalman import covariance_recursions, filter_member, kalman_covariances
 from lqgf_opt.riccati import dual_member, riccati
 
+from _timing import median_time
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def peak_mb(fn) -> float:
