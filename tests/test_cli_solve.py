@@ -70,3 +70,11 @@ def test_usage_errors():
     assert out.returncode == 2
     out = lqgf("solve", "/nonexistent/p.json")
     assert out.returncode == 2 and "cannot read file" in out.stderr
+
+
+def test_impossible_size_is_a_clean_error(tmp_path):
+    path = tmp_path / "huge.json"
+    path.write_text('{"horizon": 1000000000000, "system": {"A": 1, "B": 1, "C": 1, "Q": 1, "R": 1, "X": 1, "V": 1},'
+                    ' "forecast": {"model": "none", "W": 1}}')
+    out = lqgf("solve", str(path))
+    assert out.returncode == 2 and "out of memory" in out.stderr and "Traceback" not in out.stderr

@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except LqgfError as exc:
         return error(str(exc))
+    except MemoryError:
+        return error("out of memory: the problem is too large for this machine "
+                     "(check the horizon and the number of forecast portions)")
     except BrokenPipeError:
         return 0
     except KeyboardInterrupt:
