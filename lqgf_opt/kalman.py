@@ -107,6 +107,18 @@ def filter_member(A, C, V, X, W) -> tuple[np.ndarray, ...]:
             np.asarray(X, float))
 
 
+def _check_finite(Sp_all: np.ndarray, S_all: np.ndarray, last: int, names) -> None:
+    """Raise SolverError at the first step (up to ``last``) whose covariances are not finite."""
+    ok = np.isfinite(Sp_all[: last + 1]).all(axis=(2, 3)) & np.isfinite(S_all[: last + 1]).all(axis=(2, 3))
+    if ok.all():
+        return
+    t, g = np.argwhere(~ok)[0]
+    raise SolverError(
+        f"{names[g]}: not finite at step {t}; the recursion left the floating-point range "
+        "(an unstable mode that no input reaches, or an observation that never sees it, "
+        "over too long a horizon?)")
+
+
 def _pad(C: np.ndarray, V: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Pad outputs to k rows with zero rows of C and unit noise: they carry no information."""
     extra = k - C.shape[1]
@@ -119,7 +131,7 @@ def _pad(C: np.ndarray, V: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return Cp, Vp
 
 
-def covariance_recursions(members, *, shortcut: bool = True, definite=None):
+def covariance_recursions(members, *, shortcut: bool = True, definite=None, names=None):
     """Run several Riccati-type covariance recursions in one batched loop.
 
     Each member is ``(C, V, A, W, X0)`` with C (S+1, k_g, n), V (S+1, k_g, k_g),
@@ -133,12 +145,22 @@ def covariance_recursions(members, *, shortcut: bool = True, definite=None):
     definite by construction (the control recursion: R_t + B_t' P B_t with
     R_t > 0); it is always solved exactly, never by the pseudo-inverse path.
 
+    ``names[g]`` labels member g in error messages.
+
     Returns
     -------
     Sp, S, L : arrays (G, S+1, n, n), (G, S+1, n, n), (G, S+1, n, kmax)
         Predicted and updated covariances and gains; gains of members with
         fewer outputs are zero-padded on the right.
+
+    Raises
+    ------
+    SolverError
+        A recursion left the floating-point range (e.g. an unstable mode that
+        no input reaches, over a long horizon): the message names the member
+        and the first step that is not finite.
     """
+    names = list(names) if names is not None else [f"recursion {g}" for g in range(len(members))]
     kmax = max(m[0].shape[1] for m in members)
     padded = [_pad(m[0], m[1], kmax) for m in members]
     C = np.stack([p[0] for p in padded], axis=1)          # (S+1, G, k, n), time first
@@ -182,50 +204,59 @@ def covariance_recursions(members, *, shortcut: bool = True, definite=None):
     # per-step matrices as Python lists: indexing a list is much cheaper
     Cl, CTl, Vl, Al, ATl, Wl = list(C), list(CT), list(V), list(A), list(AT), list(W)
     t = 0
-    while t <= T:
-        Sp = Sp_all[t]
-        CSp = Cl[t] @ Sp
-        Sy = CSp @ CTl[t] + Vl[t]
-        failed = False
-        chols = []
-        for g in range(G):
-            chol, Xs[g], info = dposv(Sy[g], CSp[g])
-            chols.append((chol, info))
-            failed = failed or info != 0
-        if v_safe[t] and not failed:
-            St = Sp - CSp.transpose(0, 2, 1) @ Xs
-            L_all[t] = Xs.transpose(0, 2, 1)
-        else:
-            tol = tolerance(t)
-            for g, (chol, info) in enumerate(chols):
-                if definite[g] and info != 0:
-                    raise SolverError(f"step {t} of recursion {g}: the matrix to factor is not "
-                                      "positive definite")
-            singular = [g for g, (chol, info) in enumerate(chols) if not definite[g]
-                        and (info != 0 or chol.diagonal().min() ** 2 <= tol[g])]
-            Xs[singular] = 0.0  # replaced below; keeps the batched product finite
-            L_all[t] = Xs.transpose(0, 2, 1)
-            St = Sp - CSp.transpose(0, 2, 1) @ Xs
-            for g in singular:
-                L_all[t, g], St[g] = _update_singular(Sp[g], Cl[t][g], Vl[t][g], tol[g])
-        S_all[t] = St
-        if t == T:
-            break
-        Snext = Al[t] @ St @ ATl[t] + Wl[t]
-        Sp_all[t + 1] = 0.5 * (Snext + Snext.transpose(0, 2, 1))
-        if shortcut and t % CHECK_EVERY == 0 and run_hi[t] > t:
-            lo, hi = run_lo[t], run_hi[t]
-            # The input of step t+1 is (Sigma_{t+1|t}, Sigma_{t|t-1}) and data_{t+1}.  If it
-            # equals the input of step t+1-p, with the data constant from t-p on, every
-            # later step of the run repeats the one p steps earlier.
-            p = period(Sp_all, t + 1, range(-1, -min(MAX_PERIOD, t - lo) - 1, -1))
-            if p and np.array_equal(Sp_all[t], Sp_all[t - p]):
-                j = np.arange(t + 1, hi + 1)
-                src = j - p * ((j - t - 1) // p + 1)
-                S_all[j] = S_all[src]
-                L_all[j] = L_all[src]
-                Sp_all[j + 1] = Sp_all[src + 1]
-                t = hi
-        t += 1
+    # Overflow is detected once, after the loop, rather than tested at every step.
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            while t <= T:
+                Sp = Sp_all[t]
+                CSp = Cl[t] @ Sp
+                Sy = CSp @ CTl[t] + Vl[t]
+                failed = False
+                chols = []
+                for g in range(G):
+                    chol, Xs[g], info = dposv(Sy[g], CSp[g])
+                    chols.append((chol, info))
+                    failed = failed or info != 0
+                if v_safe[t] and not failed:
+                    St = Sp - CSp.transpose(0, 2, 1) @ Xs
+                    L_all[t] = Xs.transpose(0, 2, 1)
+                else:
+                    tol = tolerance(t)
+                    for g, (chol, info) in enumerate(chols):
+                        if definite[g] and info != 0:
+                            _check_finite(Sp_all, Sp_all, t, names)
+                            raise SolverError(f"{names[g]}, step {t}: the matrix to factor is not "
+                                              "positive definite")
+                    singular = [g for g, (chol, info) in enumerate(chols) if not definite[g]
+                                and (info != 0 or chol.diagonal().min() ** 2 <= tol[g])]
+                    Xs[singular] = 0.0  # replaced below; keeps the batched product finite
+                    L_all[t] = Xs.transpose(0, 2, 1)
+                    St = Sp - CSp.transpose(0, 2, 1) @ Xs
+                    for g in singular:
+                        L_all[t, g], St[g] = _update_singular(Sp[g], Cl[t][g], Vl[t][g], tol[g])
+                S_all[t] = St
+                if t == T:
+                    break
+                Snext = Al[t] @ St @ ATl[t] + Wl[t]
+                Sp_all[t + 1] = 0.5 * (Snext + Snext.transpose(0, 2, 1))
+                if shortcut and t % CHECK_EVERY == 0 and run_hi[t] > t:
+                    lo, hi = run_lo[t], run_hi[t]
+                    # The input of step t+1 is (Sigma_{t+1|t}, Sigma_{t|t-1}) and data_{t+1}.  If it
+                    # equals the input of step t+1-p, with the data constant from t-p on, every
+                    # later step of the run repeats the one p steps earlier.
+                    p = period(Sp_all, t + 1, range(-1, -min(MAX_PERIOD, t - lo) - 1, -1))
+                    if p and np.array_equal(Sp_all[t], Sp_all[t - p]):
+                        j = np.arange(t + 1, hi + 1)
+                        src = j - p * ((j - t - 1) // p + 1)
+                        S_all[j] = S_all[src]
+                        L_all[j] = L_all[src]
+                        Sp_all[j + 1] = Sp_all[src + 1]
+                        t = hi
+                t += 1
+        except np.linalg.LinAlgError as exc:
+            _check_finite(Sp_all, Sp_all, t, names)  # an overflow that reached the factorisation
+            raise SolverError(f"step {t}: the linear algebra of the update failed ({exc})") from None
+    _check_finite(Sp_all, S_all, T, names)
+
     S_all = 0.5 * (S_all + np.swapaxes(S_all, 2, 3))
     return np.swapaxes(Sp_all, 0, 1), np.swapaxes(S_all, 0, 1), np.swapaxes(L_all, 0, 1)

@@ -84,9 +84,12 @@ def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
     Raises
     ------
     SolverError
-        R_t + B_t' P_{t+1} B_t failed to factor (cannot happen for valid data).
+        P left the floating-point range (an unstable mode no input reaches,
+        over a long horizon), or R_t + B_t' P_{t+1} B_t failed to factor.
     """
     from .kalman import covariance_recursions
 
-    Sp, _, _ = covariance_recursions([dual_member(system)], shortcut=shortcut, definite=[True])
+    Sp, _, _ = covariance_recursions(
+        [dual_member(system)], shortcut=shortcut, definite=[True],
+        names=["control Riccati recursion (run backwards: step j is t = T-1-j)"])
     return riccati_gains(system, Sp[0][::-1].copy())

@@ -71,6 +71,8 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
         [dual_member(s), filter_member(s.A, s.C, s.V, s.X, forecast.unforecast),
          filter_member(s.A, s.C, s.V, s.X, Wtot)],
         definite=[True, False, False],
+        names=["control Riccati recursion (run backwards: step j is t = T-1-j)",
+               "forecast-aware Kalman filter", "classical Kalman filter"],
     )
     ric = riccati_gains(s, Sp[0][::-1].copy())
     filt = FilterResult(Sigma_pred=Sp[1], Sigma=Sg[1], L=Lg[1][:, :, : s.k])

@@ -263,3 +263,18 @@ def test_solver_batched_loop_matches_standalone_recursions(robot):
         assert_allclose(sol.Sigma, kf.Sigma, rtol=1e-13, atol=1e-15)
         assert_allclose(sol.L, kf.L, rtol=1e-12, atol=1e-14)
         assert_allclose(sol.Sigma_classical, kc.Sigma, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("which", ["control", "filter"])
+def test_overflow_is_a_clear_error(which):
+    """An unstable mode that no input reaches (or no output sees) over a long horizon."""
+    from lqgf_opt import SolverError
+    A = np.diag([1.5, 0.5])
+    if which == "control":
+        s = LQGSystem.create(A, [[0.0], [1.0]], np.eye(2), np.eye(2), 1.0, np.eye(2), np.eye(2), horizon=1000)
+        match = "control Riccati recursion"
+    else:
+        s = LQGSystem.create(A, np.eye(2), [[0.0, 1.0]], np.zeros((2, 2)), np.eye(2), np.eye(2), 1.0, horizon=1000)
+        match = "Kalman filter"
+    with pytest.raises(SolverError, match=match + r".*not finite at step"):
+        solve(s, Forecast.none(np.eye(2), horizon=1000))
