@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import argparse
 import platform
+import statistics
+import subprocess
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -46,12 +49,24 @@ def long_problem(robot, T: int, H: int, time_varying: bool = False):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=200)
+    ap.add_argument("--processes", type=int, default=5,
+                    help="fresh processes for the robot timing (the per-process median varies)")
+    ap.add_argument("--robot-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     robot = load_problem(ROOT / "examples" / "robot.json")
     s, f = robot.system, robot.forecast
-    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
-
     solve(robot)  # warm-up
+    if args.robot_only:
+        print(median_time(lambda: solve(robot), args.repeats))
+        return
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
+    per_process = sorted(
+        float(subprocess.run([sys.executable, __file__, "--robot-only", "--repeats", str(args.repeats)],
+                             capture_output=True, text=True, check=True).stdout)
+        for _ in range(args.processes))
+    print(f"robot T=50 H=5: median of {args.processes} fresh processes "
+          f"{statistics.median(per_process) * 1e3:.3f} ms (per-process medians "
+          + ", ".join(f"{v * 1e3:.2f}" for v in per_process) + " ms; target <= 2 ms)")
     t_robot = median_time(lambda: solve(robot), args.repeats)
     r = riccati(s)
     members = lambda: [dual_member(s), filter_member(s.A, s.C, s.V, s.X, f.unforecast),
@@ -65,7 +80,7 @@ def main() -> None:
         "(both filters alone)": median_time(
             lambda: kalman_covariances(s.A, s.C, s.V, s.X, f.unforecast, f.total), args.repeats),
     }
-    print(f"robot T=50 H=5: solve median {t_robot * 1e3:.3f} ms (target <= 2 ms)")
+    print(f"this process: solve median {t_robot * 1e3:.3f} ms, of which")
     for name, val in parts.items():
         print(f"    {name:<36s}{val * 1e3:8.3f} ms")
 
