@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.lapack import dposv
 
 from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
@@ -108,13 +109,22 @@ def filter_member(A, C, V, X, W) -> tuple[np.ndarray, ...]:
 
 
 def _check_finite(Sp_all: np.ndarray, S_all: np.ndarray, last: int, names) -> None:
-    """Raise SolverError at the first step (up to ``last``) whose covariances are not finite."""
-    ok = np.isfinite(Sp_all[: last + 1]).all(axis=(2, 3)) & np.isfinite(S_all[: last + 1]).all(axis=(2, 3))
-    if ok.all():
+    """Raise SolverError at the first step (up to ``last``) whose covariances are not finite.
+
+    Causal order is Sigma_{t|t-1}, then Sigma_t: the first predicted covariance
+    that is not finite names the member that left the range (a non-finite
+    update can spread to the other members through the shared block solve).
+    """
+    bad_p = ~np.isfinite(Sp_all[: last + 1]).all(axis=(2, 3))
+    bad_s = ~np.isfinite(S_all[: last + 1]).all(axis=(2, 3))
+    if not (bad_p.any() or bad_s.any()):
         return
-    t, g = np.argwhere(~ok)[0]
+    tp = int(np.argmax(bad_p.any(axis=1))) if bad_p.any() else last + 1
+    ts = int(np.argmax(bad_s.any(axis=1))) if bad_s.any() else last + 1
+    t, row = (tp, bad_p[tp]) if tp <= ts else (ts, bad_s[ts])
+    who = " and ".join(names[g] for g in np.flatnonzero(row))
     raise SolverError(
-        f"{names[g]}: not finite at step {t}; the recursion left the floating-point range "
+        f"{who}: not finite at step {t}; the recursion left the floating-point range "
         "(an unstable mode that no input reaches, or an observation that never sees it, "
         "over too long a horizon?)")
 
@@ -200,9 +210,31 @@ def covariance_recursions(members, *, shortcut: bool = True, definite=None, name
     definite = np.zeros(G, dtype=bool) if definite is None else np.asarray(definite, dtype=bool)
     v_safe = np.all((vmin > np.sqrt(INNOVATION_RTOL) * vnorm) | definite, axis=1).tolist()
     Sp_all[0] = np.stack([m[4] for m in members])
-    Xs = np.empty((G, k, n))
     # per-step matrices as Python lists: indexing a list is much cheaper
     Cl, CTl, Vl, Al, ATl, Wl = list(C), list(CT), list(V), list(A), list(AT), list(W)
+    BD = np.zeros((G * k, G * k))
+    blocks = as_strided(BD, shape=(G, k, k), strides=((G * k + 1) * k * BD.itemsize, G * k * BD.itemsize,
+                                                      BD.itemsize))
+
+    def update_by_member(t: int, Sp: np.ndarray, CSp: np.ndarray, Sy: np.ndarray) -> np.ndarray:
+        """Member by member, with the pivot test and the pseudo-inverse path."""
+        tol = tolerance(t)
+        Xs = np.empty((G, k, n))
+        singular = []
+        for g in range(G):
+            chol, Xs[g], info = dposv(Sy[g], CSp[g])
+            if definite[g] and info != 0:
+                _check_finite(Sp_all, Sp_all, t, names)
+                raise SolverError(f"{names[g]}, step {t}: the matrix to factor is not positive definite")
+            if not definite[g] and (info != 0 or chol.diagonal().min() ** 2 <= tol[g]):
+                singular.append(g)
+                Xs[g] = 0.0  # replaced below; keeps the batched product finite
+        L_all[t] = Xs.transpose(0, 2, 1)
+        St = Sp - CSp.transpose(0, 2, 1) @ Xs
+        for g in singular:
+            L_all[t, g], St[g] = _update_singular(Sp[g], Cl[t][g], Vl[t][g], tol[g])
+        return St
+
     t = 0
     # Overflow is detected once, after the loop, rather than tested at every step.
     with np.errstate(over="ignore", invalid="ignore"):
@@ -211,29 +243,18 @@ def covariance_recursions(members, *, shortcut: bool = True, definite=None, name
                 Sp = Sp_all[t]
                 CSp = Cl[t] @ Sp
                 Sy = CSp @ CTl[t] + Vl[t]
-                failed = False
-                chols = []
-                for g in range(G):
-                    chol, Xs[g], info = dposv(Sy[g], CSp[g])
-                    chols.append((chol, info))
-                    failed = failed or info != 0
-                if v_safe[t] and not failed:
+                fast = False
+                if v_safe[t]:
+                    # all members at once: one Cholesky solve of the block-diagonal matrix
+                    blocks[...] = Sy
+                    _, X, info = dposv(BD, CSp.reshape(G * k, n))
+                    fast = info == 0
+                if fast:
+                    Xs = X.reshape(G, k, n)
                     St = Sp - CSp.transpose(0, 2, 1) @ Xs
                     L_all[t] = Xs.transpose(0, 2, 1)
                 else:
-                    tol = tolerance(t)
-                    for g, (chol, info) in enumerate(chols):
-                        if definite[g] and info != 0:
-                            _check_finite(Sp_all, Sp_all, t, names)
-                            raise SolverError(f"{names[g]}, step {t}: the matrix to factor is not "
-                                              "positive definite")
-                    singular = [g for g, (chol, info) in enumerate(chols) if not definite[g]
-                                and (info != 0 or chol.diagonal().min() ** 2 <= tol[g])]
-                    Xs[singular] = 0.0  # replaced below; keeps the batched product finite
-                    L_all[t] = Xs.transpose(0, 2, 1)
-                    St = Sp - CSp.transpose(0, 2, 1) @ Xs
-                    for g in singular:
-                        L_all[t, g], St[g] = _update_singular(Sp[g], Cl[t][g], Vl[t][g], tol[g])
+                    St = update_by_member(t, Sp, CSp, Sy)
                 S_all[t] = St
                 if t == T:
                     break
