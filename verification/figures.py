@@ -143,7 +143,10 @@ def figure2(data: Fig2Data, out: Path, mc_points: Sequence[dict[str, float]] = (
     ``mc_points`` are dicts with keys gamma, alpha, mean, ci_low, ci_high.
     """
     plt = _pyplot()
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9.5, 3.6))
+    if mc_points:
+        fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(13.0, 3.6), gridspec_kw={"width_ratios": [1, 1, 0.62]})
+    else:
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9.5, 3.6))
     markers = "osD^v<>"
     for a, alpha in enumerate(data.alphas):
         ax1.plot(data.gammas, data.J[a], marker=markers[a % 7], ms=3.5, lw=1.2,
@@ -169,6 +172,21 @@ def figure2(data: Fig2Data, out: Path, mc_points: Sequence[dict[str, float]] = (
     ax2.set_title(r"(b) estimation cost $J_{\mathrm{est}}$ (identical for every $\alpha$)")
     ax2.legend(frameon=False)
     ax2.grid(alpha=0.3)
+    if mc_points:
+        # the 95% intervals are too narrow to see in (a): show MC mean - J* on its own scale
+        xs = np.arange(len(mc_points))
+        J = [float(data.J[int(np.argmin(np.abs(data.alphas - p["alpha"]))),
+                          int(np.argmin(np.abs(data.gammas - p["gamma"])))]) for p in mc_points]
+        ax3.errorbar(xs, [p["mean"] - j for p, j in zip(mc_points, J)],
+                     yerr=[[p["mean"] - p["ci_low"] for p in mc_points],
+                           [p["ci_high"] - p["mean"] for p in mc_points]],
+                     fmt="kx", capsize=4, ms=6)
+        ax3.axhline(0.0, color="0.4", lw=1.0)
+        ax3.set_xticks(xs, [f"$\\gamma={p['gamma']:g}$\n$\\alpha={p['alpha']:g}$" for p in mc_points])
+        ax3.set_xlim(-0.5, len(mc_points) - 0.5)
+        ax3.set_ylabel(r"Monte Carlo mean $-\ J^*$")
+        ax3.set_title("(c) simulation against theory (95% CI)")
+        ax3.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     payload = {
         "description": "Fig. 2: robot system, window forecast family" + (f" ({label})" if label else ""),

@@ -155,8 +155,10 @@ def _write_report(rep: Reproduction, settings: Settings, ctx: Context) -> None:
     L += ["Fig. 1: scalar system (T = 20, A = B = C = Q = X = 1, W = V = 1). (a), (c): N_0(hat-w_t^(tau)) "
           "for R = 1 and R = 100; (b), (d): P_t.", "", "![Fig. 1](fig1_scalar.png)", ""]
     L += ["Fig. 2: robot system (Eqs. 26, 28; T = 50, H = 5, C = X = V = I), window forecast family. "
-          "Eq. 27 is missing from the source; the main figure uses Q = I, R = I, with Monte Carlo "
-          "estimates (95% CI) of the optimal law marked. The other choices follow.", "",
+          "Eq. 27 is missing from the source; the main figure uses Q = I, R = I. Monte Carlo "
+          "estimates of the optimal law are marked in (a); panel (c), not in the paper, shows "
+          "them minus J* with 95% intervals, which are too narrow to see in (a). The other "
+          "choices of Eq. 27 follow.", "",
           "![Fig. 2](fig2_robot.png)", ""]
     for w in list(ROBOT_WEIGHTS)[1:]:
         L += [f"Fig. 2 with Eq. 27 taken as {w}:", "", f"![Fig. 2, {w}](fig2_robot_{_slug(w)}.png)", ""]
