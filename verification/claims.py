@@ -121,22 +121,18 @@ def _n0_rel_steps(ctx: Context, name: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(early), np.array(late)
 
 
-def _min_gap(A: np.ndarray, B: np.ndarray) -> float:
-    """min over k of lambda_min(A_k - B_k) relative to max ||A_k||."""
-    scale = max(np.abs(A).max(), 1e-300)
-    return float(np.linalg.eigvalsh(A - B).min() / scale)
-
-
 def _closed_form_ordering(ctx: Context, name: str) -> dict[str, float]:
+    """Smallest eigenvalues of P_{t+1} - N_0 and N_0(tau) - N_0(tau-1), relative to max |P|."""
     prob = ctx.example(name)
     sol = ctx.solution(prob)
     fc = prob.forecast
-    out = {"min_eig(P_t+1 - N0)/||P||": _min_gap(sol.P[fc.t + 1], sol.N0)}
-    same = np.nonzero(fc.t[1:] == fc.t[:-1])[0]
-    out["min_eig(N0(tau) - N0(tau-1))/||P||"] = (
-        _min_gap(sol.N0[same + 1], sol.N0[same]) * np.abs(sol.N0[same + 1]).max()
-        / max(np.abs(sol.P[fc.t[same] + 1]).max(), 1e-300) if same.size else 0.0)
-    return out
+    scale = max(float(np.abs(sol.P).max()), np.finfo(float).tiny)
+    later = np.nonzero(fc.t[1:] == fc.t[:-1])[0] + 1  # portion later-1 is revealed one step earlier
+    return {
+        "min_eig(P_t+1 - N0)/||P||": float(np.linalg.eigvalsh(sol.P[fc.t + 1] - sol.N0).min()) / scale,
+        "min_eig(N0(tau) - N0(tau-1))/||P||": (
+            float(np.linalg.eigvalsh(sol.N0[later] - sol.N0[later - 1]).min()) / scale if later.size else 0.0),
+    }
 
 
 def _checks_summary(report: Any, prefixes: tuple[str, ...]) -> tuple[bool, dict[str, Any]]:
