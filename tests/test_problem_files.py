@@ -84,3 +84,14 @@ def test_binary_and_missing_files(tmp_path):
         load_problem(path)
     with pytest.raises(ProblemFileError, match="cannot read file"):
         load_problem(tmp_path / "missing.json")
+
+
+def test_time_varying_example_verifies():
+    """The shipped time-varying example (beyond the paper) passes the independent cross-check."""
+    from verification.crosscheck import verify
+
+    prob = load_problem(EXAMPLES / "time_varying.json")
+    assert not prob.system.is_time_invariant() and prob.forecast.model == "explicit"
+    assert np.any(prob.system.V == 0) and prob.system.QT[0, 0] == 10.0
+    rep = verify(prob, "cvxpy")
+    assert rep.passed, rep.table()
