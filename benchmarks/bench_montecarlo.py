@@ -25,8 +25,8 @@ import numpy as np
 
 from lqgf_opt import load_problem, solve
 from lqgf_opt import montecarlo as mc
-from lqgf_opt.evaluation import evaluate_linear, exact_cost
-from lqgf_opt.policies import default_policy_names, linear_policy
+from lqgf_opt.simulation.evaluation import evaluate_linear, exact_cost
+from lqgf_opt.simulation.policies import default_policy_names, linear_policy
 
 from _timing import median_time
 

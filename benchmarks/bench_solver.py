@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from lqgf_opt import Forecast, LQGSystem, load_problem, solve
-from lqgf_opt.coupling import coupling
-from lqgf_opt.kalman import covariance_recursions, filter_member, kalman_covariances
-from lqgf_opt.riccati import dual_member, riccati
+from lqgf_opt.closed_form.coupling import coupling
+from lqgf_opt.closed_form.kalman import covariance_recursions, filter_member, kalman_covariances
+from lqgf_opt.closed_form.riccati import dual_member, riccati
 
 from _timing import median_time
 

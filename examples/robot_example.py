@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from lqgf_opt import Forecast, load_problem, solve
-from lqgf_opt.evaluation import evaluate_policies
-from lqgf_opt.montecarlo import simulate
+from lqgf_opt.simulation.evaluation import evaluate_policies
+from lqgf_opt.simulation.montecarlo import simulate
 
 HERE = Path(__file__).resolve().parent
 

@@ -4,7 +4,7 @@ The closed-form core needs only numpy and scipy.  Conventions are stated once
 in ``docs/theory.md``.
 """
 
-from .controller import OnlineController, Policy
+from .closed_form.controller import OnlineController, Policy
 from .exceptions import (
     DimensionError,
     ForecastError,
@@ -14,11 +14,11 @@ from .exceptions import (
     SolverError,
     ValidationError,
 )
-from .forecast import Forecast
-from .problem import Problem, load_problem, parse_problem
-from .solution import Cost, Solution
-from .solver import solve
-from .system import LQGSystem
+from .model.forecast import Forecast
+from .model.problem import Problem, load_problem, parse_problem
+from .closed_form.solution import Cost, Solution
+from .closed_form.solver import solve
+from .model.system import LQGSystem
 
 __version__ = "0.1.0"
 

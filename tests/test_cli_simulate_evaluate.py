@@ -10,8 +10,8 @@ from numpy.testing import assert_allclose
 
 from lqgf_opt import load_problem, solve
 from lqgf_opt.cli import main
-from lqgf_opt.evaluation import evaluate_policies
-from lqgf_opt.policies import default_policy_names
+from lqgf_opt.simulation.evaluation import evaluate_policies
+from lqgf_opt.simulation.policies import default_policy_names
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 SCALAR = str(EXAMPLES / "scalar_R1.json")

@@ -1,4 +1,4 @@
-"""Exact evaluation of linear policies (lqgf_opt.evaluation)."""
+"""Exact evaluation of linear policies (lqgf_opt.simulation.evaluation)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from lqgf_opt import Forecast, LQGSystem, Problem, ValidationError, load_problem, solve
-from lqgf_opt.evaluation import evaluate_linear, evaluate_policies, exact_cost, forecast_value
-from lqgf_opt.policies import LinearPolicy, default_policy_names, linear_policy
+from lqgf_opt.simulation.evaluation import evaluate_linear, evaluate_policies, exact_cost, forecast_value
+from lqgf_opt.simulation.policies import LinearPolicy, default_policy_names, linear_policy
 
 from conftest import random_case as random_problem
 

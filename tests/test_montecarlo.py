@@ -1,4 +1,4 @@
-"""Monte Carlo engine (lqgf_opt.montecarlo): agreement with J*, determinism, the two paths."""
+"""Monte Carlo engine (lqgf_opt.simulation.montecarlo): agreement with J*, determinism, the two paths."""
 
 from __future__ import annotations
 
@@ -20,9 +20,9 @@ from lqgf_opt import (
     load_problem,
     solve,
 )
-from lqgf_opt.evaluation import evaluate_linear, exact_cost
-from lqgf_opt.montecarlo import BLOCK, psd_factor, simulate
-from lqgf_opt.policies import LinearPolicy, default_policy_names
+from lqgf_opt.simulation.evaluation import evaluate_linear, exact_cost
+from lqgf_opt.simulation.montecarlo import BLOCK, psd_factor, simulate
+from lqgf_opt.simulation.policies import LinearPolicy, default_policy_names
 
 from conftest import random_case as random_problem
 

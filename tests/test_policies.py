@@ -1,4 +1,4 @@
-"""Baseline and linear policies (lqgf_opt.policies), run step by step."""
+"""Baseline and linear policies (lqgf_opt.simulation.policies), run step by step."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from lqgf_opt import (
     ValidationError,
     solve,
 )
-from lqgf_opt.policies import (
+from lqgf_opt.simulation.policies import (
     EarliestController,
     LinearController,
     LinearPolicy,

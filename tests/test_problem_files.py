@@ -88,7 +88,7 @@ def test_binary_and_missing_files(tmp_path):
 
 def test_time_varying_example_verifies():
     """The shipped time-varying example (beyond the paper) passes the independent cross-check."""
-    from verification.crosscheck import verify
+    from lqgf_opt.verify.crosscheck import verify
 
     prob = load_problem(EXAMPLES / "time_varying.json")
     assert not prob.system.is_time_invariant() and prob.forecast.model == "explicit"

@@ -9,11 +9,11 @@ import sys
 import numpy as np
 import pytest
 
-import verification.claims as claims_mod
-import verification.errata as errata_mod
-import verification.reproduce as repro_mod
-from verification.claims import CLAIMS, Claim, run_claims
-from verification.context import Context, Settings
+import lqgf_opt.paper.claims as claims_mod
+import lqgf_opt.paper.errata as errata_mod
+import lqgf_opt.paper.reproduce as repro_mod
+from lqgf_opt.paper.claims import CLAIMS, Claim, run_claims
+from lqgf_opt.paper.context import Context, Settings
 
 CHEAP = [c for c in CLAIMS if c.id.startswith(("fig1-", "fig2b-", "remark1", "eq25-montecarlo-scalar"))]
 
@@ -48,7 +48,7 @@ def _wrong_solve(real):
 
 
 def test_a_wrong_closed_form_makes_claims_fail(monkeypatch):
-    import verification.context as ctx_mod
+    import lqgf_opt.paper.context as ctx_mod
     monkeypatch.setattr(ctx_mod, "solve", _wrong_solve(ctx_mod.solve))
     res = {r.id: r for r in run_claims(Context(Settings.make(quick=True, workers=1)),
                                        [c for c in CLAIMS if c.id in ("fig1-bounds",)])}

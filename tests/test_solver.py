@@ -8,8 +8,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_discrete_are
 
 from lqgf_opt import Forecast, LQGSystem, Problem, solve
-from lqgf_opt.kalman import kalman_covariances
-from lqgf_opt.riccati import riccati
+from lqgf_opt.closed_form.kalman import kalman_covariances
+from lqgf_opt.closed_form.riccati import riccati
 
 from conftest import random_forecast, random_problem, random_psd, random_system
 from dense_reference import conditional_error_covariances, impulse_value

@@ -204,7 +204,7 @@ def test_missing_dependency_names_the_extra(monkeypatch, module, extra, backend)
 
 @pytest.mark.parametrize("name", ["osqp", "proxqp", "qrqp"])
 def test_other_bundled_qp_solvers_on_the_scalar_example(name):
-    from verification import verify
+    from lqgf_opt.verify import verify
 
     rep = verify(load_problem(EXAMPLES / "scalar_R1.json"), "casadi", qp_solver=name)
     assert rep.passed, rep.table()

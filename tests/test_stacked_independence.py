@@ -25,8 +25,8 @@ PKG = Path(lqgf_opt.__file__).resolve().parent
 STACKED = PKG / "stacked"
 
 #: package-internal modules the program may use (besides its own)
-ALLOWED = {"lqgf_opt.system", "lqgf_opt.forecast", "lqgf_opt.problem", "lqgf_opt.exceptions",
-           "lqgf_opt._validate"}
+ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.problem", "lqgf_opt.exceptions",
+           "lqgf_opt.model._validate"}
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",
@@ -114,23 +114,24 @@ def test_stacked_modules_import_only_whitelisted_code():
 def test_the_import_check_catches_forbidden_imports(tmp_path):
     # the check must be able to fail: a module of the subpackage reaching the closed form
     fake = tmp_path / "fake.py"
-    fake.write_text("from ..riccati import riccati\nfrom .. import solve\nimport lqgf_opt.kalman\n"
-                    "from lqgf_opt import coupling\nfrom .structure import build_structure\n")
+    fake.write_text("from ..closed_form.riccati import riccati\nfrom .. import solve\n"
+                    "import lqgf_opt.closed_form.kalman\nfrom lqgf_opt import coupling\n"
+                    "from .structure import build_structure\n")
     bad, _ = violations([(fake, "lqgf_opt.stacked.fake")])
     assert bad == [
-        "lqgf_opt.stacked.fake imports lqgf_opt.riccati",
+        "lqgf_opt.stacked.fake imports lqgf_opt.closed_form.riccati",
         "lqgf_opt.stacked.fake imports ['solve'] from the top-level package",
-        "lqgf_opt.stacked.fake imports lqgf_opt.kalman",
+        "lqgf_opt.stacked.fake imports lqgf_opt.closed_form.kalman",
         "lqgf_opt.stacked.fake imports ['coupling'] from the top-level package",
     ]
 
 
 def test_program_runs_with_the_closed_form_disabled(monkeypatch):
     from conftest import EXAMPLES
-    import lqgf_opt.coupling
-    import lqgf_opt.kalman
-    import lqgf_opt.riccati
-    import lqgf_opt.solver
+    import lqgf_opt.closed_form.coupling
+    import lqgf_opt.closed_form.kalman
+    import lqgf_opt.closed_form.riccati
+    import lqgf_opt.closed_form.solver
 
     from lqgf_opt.stacked import solve_stacked
 
@@ -140,8 +141,9 @@ def test_program_runs_with_the_closed_form_disabled(monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("the stacked program called the closed form")
 
-    for mod, name in [(lqgf_opt.riccati, "riccati"), (lqgf_opt.kalman, "kalman_covariances"),
-                      (lqgf_opt.coupling, "coupling"), (lqgf_opt.solver, "solve"), (lqgf_opt, "solve")]:
+    cf = lqgf_opt.closed_form
+    for mod, name in [(cf.riccati, "riccati"), (cf.kalman, "kalman_covariances"),
+                      (cf.coupling, "coupling"), (cf.solver, "solve"), (lqgf_opt, "solve")]:
         monkeypatch.setattr(mod, name, boom)
     res = solve_stacked(prob, probes=True)
     # two independent routes to J*: 1e-8 is the cost tolerance

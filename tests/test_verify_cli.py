@@ -40,7 +40,7 @@ def test_verify_json(capsys):
 
 
 def test_verify_exits_nonzero_on_a_wrong_closed_form(capsys, monkeypatch):
-    import verification.crosscheck as cc
+    import lqgf_opt.verify.crosscheck as cc
 
     def wrong_solve(problem):
         sol = solve(problem)

@@ -1,4 +1,4 @@
-"""Cross-check of the closed form against the stacked program (verification.crosscheck)."""
+"""Cross-check of the closed form against the stacked program (lqgf_opt.verify.crosscheck)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from numpy.testing import assert_allclose
 from conftest import EXAMPLES, random_problem, random_psd
 from lqgf_opt import Forecast, LQGSystem, Problem, SolverError, ValidationError, load_problem, solve
 from lqgf_opt.stacked import build_structure
-from verification import closed_loop_responses, verify
-from verification import crosscheck
+from lqgf_opt.verify import closed_loop_responses, verify
+from lqgf_opt.verify import crosscheck
 
 
 def _assert_passed(rep):

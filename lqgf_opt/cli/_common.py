@@ -6,7 +6,7 @@ import json
 import sys
 from typing import Any
 
-from ..problem import Problem, load_problem
+from ..model.problem import Problem, load_problem
 
 
 def add_problem_argument(parser) -> None:

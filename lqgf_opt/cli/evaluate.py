@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..evaluation import evaluate_policies
-from ..policies import BUILTIN_POLICIES, default_policy_names
-from ..solver import solve
+from ..simulation.evaluation import evaluate_policies
+from ..simulation.policies import BUILTIN_POLICIES, default_policy_names
+from ..closed_form.solver import solve
 from ._common import add_problem_argument, print_json, read_problem
 
 

@@ -21,7 +21,7 @@ def run(args) -> int:
     if args.workers < 1:
         raise ValidationError(f"--workers: must be at least 1, found {args.workers}")
     try:
-        from verification.reproduce import reproduce
+        from lqgf_opt.paper.reproduce import reproduce
     except ModuleNotFoundError as exc:  # installed without the verification package
         raise ValidationError(f"the verification package is not importable ({exc})") from None
     rep = reproduce(args.out, quick=args.quick, workers=args.workers)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
-from ..evaluation import exact_cost
-from ..montecarlo import simulate
-from ..policies import BUILTIN_POLICIES
-from ..solver import solve
+from ..simulation.evaluation import exact_cost
+from ..simulation.montecarlo import simulate
+from ..simulation.policies import BUILTIN_POLICIES
+from ..closed_form.solver import solve
 from ._common import add_problem_argument, print_json, read_problem
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..solver import solve
+from ..closed_form.solver import solve
 from ._common import add_problem_argument, print_json, read_problem
 
 

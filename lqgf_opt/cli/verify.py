@@ -35,7 +35,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from verification import crosscheck
+    from lqgf_opt.verify import crosscheck
 
     problem = read_problem(args.file)
     report = crosscheck.verify(problem, args.backend, qp_solver=args.qp_solver)

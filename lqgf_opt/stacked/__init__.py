@@ -24,9 +24,9 @@ from __future__ import annotations
 from typing import Any
 
 from ..exceptions import ValidationError
-from ..forecast import Forecast
-from ..problem import Problem
-from ..system import LQGSystem
+from ..model.forecast import Forecast
+from ..model.problem import Problem
+from ..model.system import LQGSystem
 from .result import StackedResult
 from .structure import GROUP_KINDS, StackedStructure, build_structure, psd_factor
 

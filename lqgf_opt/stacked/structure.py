@@ -78,9 +78,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..exceptions import ValidationError
-from ..forecast import Forecast
-from ..problem import Problem
-from ..system import LQGSystem
+from ..model.forecast import Forecast
+from ..model.problem import Problem
+from ..model.system import LQGSystem
 
 __all__ = [
     "GROUP_KINDS",

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int
-from .exceptions import DimensionError
+from ..exceptions import DimensionError
 
 __all__ = ["LQGSystem"]
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from .coupling import coupling
-from .forecast import Forecast
+from ..model.forecast import Forecast
 from .kalman import FilterResult, covariance_recursions, filter_member
-from .problem import Problem
+from ..model.problem import Problem
 from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
-from .system import LQGSystem
+from ..model.system import LQGSystem
 
 __all__ = ["solve"]
 

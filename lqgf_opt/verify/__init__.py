@@ -1,7 +1,7 @@
 """Verification of the closed form against independent computations.
 
-:mod:`verification.crosscheck` compares the closed-form solution with the
-stacked convex program (:mod:`lqgf_opt.stacked`); :mod:`verification.closed_loop`
+:mod:`lqgf_opt.verify.crosscheck` compares the closed-form solution with the
+stacked convex program (:mod:`lqgf_opt.stacked`); :mod:`lqgf_opt.verify.closed_loop`
 propagates the closed-form controller's closed loop into response matrices.
 """
 

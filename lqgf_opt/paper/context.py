@@ -8,21 +8,25 @@ All randomness comes from fixed seeds, so two runs give the same numbers.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from lqgf_opt.exceptions import ProblemFileError
-from lqgf_opt.forecast import Forecast
-from lqgf_opt.problem import Problem, load_problem
-from lqgf_opt.solution import Solution
-from lqgf_opt.solver import solve
-from lqgf_opt.system import LQGSystem
+from lqgf_opt.model.forecast import Forecast
+from lqgf_opt.model.problem import Problem, load_problem
+from lqgf_opt.closed_form.solution import Solution
+from lqgf_opt.closed_form.solver import solve
+from lqgf_opt.model.system import LQGSystem
 
 __all__ = ["Settings", "Context", "EXAMPLES", "ROBOT_WEIGHTS"]
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+#: The paper's problem files, shipped as package data so that an installed wheel
+#: reproduces the paper; ``examples/`` holds the user-facing copies (a test keeps
+#: them identical).
+EXAMPLES = Path(str(resources.files("lqgf_opt.paper") / "problems"))
 
 #: Plausible choices for the missing Eq. 27 (the robot's Q and R).
 ROBOT_WEIGHTS: dict[str, tuple[np.ndarray, np.ndarray]] = {
@@ -78,12 +82,11 @@ class Context:
 
     # ---------------------------------------------------------------- problems
     def example(self, name: str) -> Problem:
-        """``"scalar_R1"``, ``"scalar_R100"`` or ``"robot"`` from ``examples/``."""
+        """``"scalar_R1"``, ``"scalar_R100"`` or ``"robot"``, from the package data."""
         path = EXAMPLES / f"{name}.json"
         if not path.is_file():
-            raise ProblemFileError(
-                f"{path}: the paper's example files are not here; run the reproduction from a "
-                "source checkout installed with: pip install -e '.[all]'")
+            raise ProblemFileError(f"{path}: the paper's problem file is missing from the installed "
+                                   "package; reinstall lqgf-opt")
         return self._memo(("example", name), lambda: load_problem(path))
 
     def robot(self, weights: str = "Q=I, R=I", *, gamma: float = 0.5, alpha: float = 1.0,
@@ -114,7 +117,7 @@ class Context:
 
     def verify(self, name: str) -> Any:
         """The stacked-program cross-check report of an example (all backends)."""
-        from .crosscheck import verify
+        from ..verify.crosscheck import verify
 
         return self._memo(("verify", name), lambda: self.timed(
             f"stacked program: {name}", lambda: verify(self.example(name), backends=self.settings.backends)))
@@ -122,7 +125,7 @@ class Context:
     def monte_carlo(self, problem: Problem, policy: str = "optimal", samples: int | None = None,
                     seed_offset: int = 0) -> Any:
         """A seeded Monte Carlo run of a policy."""
-        from lqgf_opt.montecarlo import simulate
+        from lqgf_opt.simulation.montecarlo import simulate
 
         n = self.settings.mc_samples if samples is None else samples
         seed = self.settings.seed + seed_offset

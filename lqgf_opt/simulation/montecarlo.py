@@ -9,7 +9,7 @@ with x_0, every v_t, every tilde-w_t and every forecast portion hat-w_t^(tau)
 sampled separately (through eigh-based square roots, so singular covariances
 cost no random numbers).  A portion is handed to the policy at the step its
 reveal schedule names (its tau, unless the policy asks otherwise, see
-:mod:`lqgf_opt.policies`); the policy sees y_t and those portions, nothing else.
+:mod:`lqgf_opt.simulation.policies`); the policy sees y_t and those portions, nothing else.
 
 Random streams and determinism
 ------------------------------
@@ -26,7 +26,7 @@ The last block is simulated in full; trajectories beyond N are discarded.
 
 Two execution paths draw the same numbers in the same order: the generic one
 calls any :class:`lqgf_opt.Policy` with arrays of shape (batch, .); the fast
-one fuses a :class:`~lqgf_opt.policies.LinearPolicy` and the plant into two
+one fuses a :class:`~lqgf_opt.simulation.policies.LinearPolicy` and the plant into two
 small matrix products per step on the block layout and is used for built-in
 names and LinearPolicy objects (``fast=True``).  Both give the same inputs to
 round-off (tested).  The speed is bound by normal random-number generation
@@ -45,14 +45,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .exceptions import DimensionError, LqgfError, ValidationError, missing_dependency
-from .forecast import Forecast
+from ..exceptions import DimensionError, LqgfError, ValidationError, missing_dependency
+from ..model.forecast import Forecast
 from .policies import LinearPolicy, check_linear_policy, parse_policy_name, resolve_policy, reveal_schedule_of
-from .system import LQGSystem
+from ..model.system import LQGSystem
 
 if TYPE_CHECKING:
-    from .problem import Problem
-    from .solution import Solution
+    from ..model.problem import Problem
+    from ..closed_form.solution import Solution
 
 __all__ = ["BLOCK", "MonteCarloResult", "Trajectories", "simulate", "psd_factor"]
 
@@ -685,8 +685,8 @@ def _check_count(value: Any, name: str, minimum: int) -> int:
 
 
 def _source(source: Any) -> tuple[LQGSystem, Forecast, "Solution | None"]:
-    from .problem import Problem
-    from .solution import Solution
+    from ..model.problem import Problem
+    from ..closed_form.solution import Solution
 
     if isinstance(source, Solution):
         return source.system, source.forecast, source
@@ -740,7 +740,7 @@ def simulate(
     source : Problem, Solution or (LQGSystem, Forecast)
         The problem.  A Solution avoids re-solving for built-in policies.
     policy : str, LinearPolicy or Policy, default "optimal"
-        A built-in name (see :mod:`lqgf_opt.policies`), a LinearPolicy, or any
+        A built-in name (see :mod:`lqgf_opt.simulation.policies`), a LinearPolicy, or any
         object implementing the Policy protocol.
     samples : int
         N >= 1.
@@ -795,7 +795,7 @@ def simulate(
     >>> res = simulate(prob, "truncated-1", samples=10000, seed=7, record=2)
     >>> res.samples, res.path, res.trajectories.u.shape
     (10000, 'fast', (2, 20, 1))
-    >>> from lqgf_opt.evaluation import exact_cost
+    >>> from lqgf_opt.simulation.evaluation import exact_cost
     >>> abs(res.z_score(exact_cost(prob, "truncated-1").total)) < 4
     True
     """
@@ -809,7 +809,7 @@ def simulate(
     seed = _check_count(seed, "seed", 0)
     system, forecast, solution = _source(source)
     if solution is None and isinstance(policy, str):
-        from .solver import solve
+        from ..closed_form.solver import solve
 
         parse_policy_name(policy)  # a bad name fails before the solve
         solution = solve(system, forecast)

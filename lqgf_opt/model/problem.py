@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from .exceptions import ProblemFileError
+from ..exceptions import ProblemFileError
 from .forecast import Forecast
 from .system import LQGSystem
 

@@ -7,9 +7,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .exceptions import ForecastError
-from .forecast import Forecast
-from .system import LQGSystem
+from ..exceptions import ForecastError
+from ..model.forecast import Forecast
+from ..model.system import LQGSystem
 
 if TYPE_CHECKING:
     from .controller import OnlineController

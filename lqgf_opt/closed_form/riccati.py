@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .system import LQGSystem
+from ..model.system import LQGSystem
 
 __all__ = ["RiccatiResult", "riccati", "riccati_gains", "dual_member"]
 
@@ -75,10 +75,10 @@ def riccati(system: LQGSystem, *, shortcut: bool = True) -> RiccatiResult:
     """Run the backward recursion.
 
     It is run as the dual filter recursion (:func:`dual_member`) by
-    :func:`lqgf_opt.kalman.covariance_recursions`, which the solver also uses
+    :func:`lqgf_opt.closed_form.kalman.covariance_recursions`, which the solver also uses
     to run it together with the filters.  With ``shortcut`` (default), once P
     cycles bit for bit over a stretch of identical step data the rest of the
-    stretch is copied (see :mod:`lqgf_opt._recursion`); the result is bitwise
+    stretch is copied (see :mod:`lqgf_opt.closed_form._recursion`); the result is bitwise
     identical to ``shortcut=False``.
 
     Raises

@@ -1,6 +1,6 @@
 """Exact expected cost of a linear policy, by covariance propagation (no sampling).
 
-For a :class:`~lqgf_opt.policies.LinearPolicy` the closed loop is linear in the
+For a :class:`~lqgf_opt.simulation.policies.LinearPolicy` the closed loop is linear in the
 Gaussian primitives, so its state ::
 
     z_t = [x_t, x-hat_{t|t-1}, d_{i|t-1} for every i >= t with something handed in]
@@ -28,12 +28,12 @@ from typing import TYPE_CHECKING, Any, Iterable
 
 import numpy as np
 
-from .exceptions import ValidationError
+from ..exceptions import ValidationError
 from .policies import LinearPolicy, default_policy_names, linear_policy, max_lookahead, resolve_policy
 
 if TYPE_CHECKING:
-    from .problem import Problem
-    from .solution import Solution
+    from ..model.problem import Problem
+    from ..closed_form.solution import Solution
 
 __all__ = ["ExactCost", "ForecastValue", "evaluate_linear", "exact_cost", "evaluate_policies",
            "forecast_value"]
@@ -79,7 +79,7 @@ def evaluate_linear(policy: LinearPolicy) -> ExactCost:
     Examples
     --------
     >>> from lqgf_opt import LQGSystem, Forecast, solve
-    >>> from lqgf_opt.policies import linear_policy
+    >>> from lqgf_opt.simulation.policies import linear_policy
     >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=5), Forecast.preview(1, horizon=5, H=2))
     >>> abs(evaluate_linear(linear_policy("optimal", sol)).total - sol.cost.total) < 1e-12 * sol.cost.total
     True
@@ -162,9 +162,9 @@ def evaluate_linear(policy: LinearPolicy) -> ExactCost:
 
 
 def _solution(source: Any) -> "Solution":
-    from .problem import Problem
-    from .solution import Solution
-    from .solver import solve
+    from ..model.problem import Problem
+    from ..closed_form.solution import Solution
+    from ..closed_form.solver import solve
 
     if isinstance(source, Solution):
         return source
@@ -226,7 +226,7 @@ def evaluate_policies(
     ----------
     source : Problem or Solution
     policies : iterable of str or LinearPolicy, optional
-        Default :func:`lqgf_opt.policies.default_policy_names`.
+        Default :func:`lqgf_opt.simulation.policies.default_policy_names`.
 
     Returns
     -------

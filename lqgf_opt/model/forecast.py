@@ -19,7 +19,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real
-from .exceptions import DimensionError, ForecastError
+from ..exceptions import DimensionError, ForecastError
 
 __all__ = ["Forecast", "WINDOW_CONVENTIONS"]
 

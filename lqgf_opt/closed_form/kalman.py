@@ -23,7 +23,7 @@ from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.lapack import dposv
 
 from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
-from .exceptions import SolverError
+from ..exceptions import SolverError
 
 __all__ = ["FilterResult", "kalman_covariances", "INNOVATION_RTOL"]
 
@@ -93,7 +93,7 @@ def kalman_covariances(
     -----
     With ``shortcut`` (default), once the filter state cycles bit for bit over
     a stretch of identical step data the rest of the stretch is copied (see
-    :mod:`lqgf_opt._recursion`); the result is bitwise what
+    :mod:`lqgf_opt.closed_form._recursion`); the result is bitwise what
     ``shortcut=False`` gives.
     """
     members = [filter_member(A, C, V, X, W) for W in Wpred]
@@ -148,7 +148,7 @@ def covariance_recursions(members, *, shortcut: bool = True, definite=None, name
     A (S, n, n), W (S, n, n), X0 (n, n).  Step j updates with (C_j, V_j) and
     predicts with (A_j, W_j); step S only updates.  The control Riccati
     recursion is such a member too, for the dual system (see
-    :func:`lqgf_opt.riccati.dual_member`), so the solver runs it together with
+    :func:`lqgf_opt.closed_form.riccati.dual_member`), so the solver runs it together with
     the filters and pays the per-step overhead once.
 
     ``definite[g]`` marks a member whose innovation covariance is positive

@@ -14,8 +14,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from lqgf_opt.exceptions import missing_dependency
-from lqgf_opt.problem import Problem
-from lqgf_opt.solver import solve
+from lqgf_opt.model.problem import Problem
+from lqgf_opt.closed_form.solver import solve
 
 __all__ = ["n0_grid", "figure1", "figure2", "Fig2Data", "fig2_data"]
 
@@ -121,7 +121,7 @@ class Fig2Data:
 def fig2_data(problem: Problem, gammas: Sequence[float], alphas: Sequence[float],
               H: int = 5, convention: str = "lookahead") -> Fig2Data:
     """Solve the robot system for every (alpha, gamma) of the window family."""
-    from lqgf_opt.forecast import Forecast
+    from lqgf_opt.model.forecast import Forecast
 
     s = problem.system
     W = problem.forecast.total

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lqgf_opt.solution import Solution
+from lqgf_opt.closed_form.solution import Solution
 from lqgf_opt.stacked.structure import (
     INIT,
     NOISE,

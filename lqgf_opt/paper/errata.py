@@ -59,7 +59,7 @@ def _eq20(ctx: Context) -> dict[str, Any]:
 
 def _wtt(ctx: Context) -> dict[str, Any]:
     prob = ctx.example("robot")
-    from lqgf_opt.solver import solve
+    from lqgf_opt.closed_form.solver import solve
 
     early = solve(prob.system, prob.forecast.earliest()).cost.total
     return {"J* (causal, corrected definition)": ctx.solution(prob).cost.total,
@@ -77,7 +77,7 @@ def _eq22(ctx: Context) -> dict[str, Any]:
 
 
 def _jt(ctx: Context) -> dict[str, Any]:
-    from lqgf_opt.evaluation import exact_cost
+    from lqgf_opt.simulation.evaluation import exact_cost
 
     sol = ctx.solution(ctx.example("robot"))
     first = float(exact_cost(sol, "optimal").per_step[0])
@@ -86,7 +86,7 @@ def _jt(ctx: Context) -> dict[str, Any]:
 
 
 def _eq12(ctx: Context) -> dict[str, Any]:
-    from lqgf_opt.evaluation import exact_cost
+    from lqgf_opt.simulation.evaluation import exact_cost
 
     prob = ctx.example("robot")
     sol = ctx.solution(prob)

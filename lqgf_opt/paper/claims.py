@@ -323,7 +323,7 @@ def _fig2_mc(ctx: Context):
        "truncated-h are >= J*, earliest (all portions at tau = 0) is <= J*, truncated-h is non-increasing "
        "in h and equals J* at h = H.")
 def _baselines(ctx: Context):
-    from lqgf_opt.evaluation import exact_cost
+    from lqgf_opt.simulation.evaluation import exact_cost
 
     prob = ctx.example("robot")
     sol = ctx.solution(prob)

@@ -1,8 +1,8 @@
 """Baseline policies, linear policies, and the protocol any controller implements.
 
-Every policy is run by the same closed loop (:func:`lqgf_opt.montecarlo.simulate`)
+Every policy is run by the same closed loop (:func:`lqgf_opt.simulation.montecarlo.simulate`)
 and, when it is linear, evaluated by the same exact covariance propagation
-(:func:`lqgf_opt.evaluation.exact_cost`).
+(:func:`lqgf_opt.simulation.evaluation.exact_cost`).
 
 Built-in policies (pass the name as a string)
 ---------------------------------------------
@@ -68,14 +68,14 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
-from .controller import BatchedPolicy, LinearLoop, OnlineController, Policy
-from .exceptions import DimensionError, ForecastError, ValidationError
-from .forecast import Forecast
-from .system import LQGSystem
+from ..closed_form.controller import BatchedPolicy, LinearLoop, OnlineController, Policy
+from ..exceptions import DimensionError, ForecastError, ValidationError
+from ..model.forecast import Forecast
+from ..model.system import LQGSystem
 
 if TYPE_CHECKING:
-    from .problem import Problem
-    from .solution import Solution
+    from ..model.problem import Problem
+    from ..closed_form.solution import Solution
 
 __all__ = [
     "BUILTIN_POLICIES",
@@ -357,7 +357,7 @@ class LinearPolicy:
         return bool(np.any(self.schedule < self.forecast.tau))
 
     def reveal_schedule(self, forecast: Forecast | None = None) -> np.ndarray:
-        """The schedule (a copy); see the protocol in :mod:`lqgf_opt.policies`."""
+        """The schedule (a copy); see the protocol in :mod:`lqgf_opt.simulation.policies`."""
         return np.array(self.schedule)
 
     def feedforward(self, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -503,7 +503,7 @@ def reveal_schedule_of(policy: Any, forecast: Forecast, name: str = "policy") ->
 
 
 def _solve(system: LQGSystem, forecast: Forecast) -> "Solution":
-    from .solver import solve
+    from ..closed_form.solver import solve
 
     return solve(system, forecast)
 

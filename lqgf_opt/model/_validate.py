@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .exceptions import DimensionError, ValidationError
+from ..exceptions import DimensionError, ValidationError
 
 # Relative tolerances for user data; they accept round-off in hand-written
 # matrices but reject anything that is asymmetric or indefinite on purpose.

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
-from .exceptions import DimensionError, ForecastError, ValidationError
+from ..exceptions import DimensionError, ForecastError, ValidationError
 
 if TYPE_CHECKING:
     from .solution import Solution

@@ -39,9 +39,9 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from lqgf_opt.exceptions import SolverError, ValidationError
-from lqgf_opt.problem import Problem
-from lqgf_opt.solution import Solution
-from lqgf_opt.solver import solve
+from lqgf_opt.model.problem import Problem
+from lqgf_opt.closed_form.solution import Solution
+from lqgf_opt.closed_form.solver import solve
 from lqgf_opt.stacked import BACKENDS, StackedResult, build_structure
 
 from .closed_loop import ClosedLoopResponses, closed_loop_responses

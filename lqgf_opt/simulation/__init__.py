@@ -1,0 +1,3 @@
+"""Running policies: baseline and linear policies, the Monte Carlo engine and
+the exact (covariance-propagation) evaluator.
+"""
