@@ -4,8 +4,10 @@ At step t the controller is handed y_t and the forecast portions revealed at
 t; it updates x-hat_t (Eqs. 15-16), returns u_t and predicts x-hat_{t+1|t}::
 
     x-hat_t   = x-hat_{t|t-1} + L_t (y_t - C_t x-hat_{t|t-1})
-    u_t       = K_t x-hat_t - sum_{i >= t} G_{t,i} hat-w_{i|t}
-    x-hat_{t+1|t} = A_t x-hat_t + B_t u_t + hat-w_t
+    u_t       = K_t x-hat_t + k_t - sum_{i >= t} G_{t,i} hat-w_{i|t}
+    x-hat_{t+1|t} = A_t x-hat_t + B_t u_t + hat-w_t + w_mean_t,   x-hat_{0|-1} = x0_mean
+
+(``k_t``, ``x0_mean`` and ``w_mean`` are zero without known means.)
 
 Every array may carry a leading batch axis, so one controller runs many
 independent loops at once (used by the Monte Carlo engine).
@@ -96,9 +98,11 @@ class LinearLoop(BatchedPolicy):
 
     _n: int
 
-    def _reset_state(self, batch: int | None) -> None:
+    def _reset_state(self, batch: int | None, x0_mean: np.ndarray | None = None) -> None:
         lead = self._start(batch)
         self._xpred = np.zeros(lead + (self._n,))
+        if x0_mean is not None:
+            self._xpred = self._xpred + x0_mean
         self._xhat = np.zeros(lead + (self._n,))
         self._known: dict[int, np.ndarray] = {}
 
@@ -128,10 +132,17 @@ class LinearLoop(BatchedPolicy):
             v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
             self._known[i] = self._known[i] + v if i in self._known else v.copy()
 
-    def _advance(self, t, y, C, L, K, ff_idx, ff_gains, A, B, predict: bool) -> np.ndarray:
-        """x-hat_t, u_t = K x-hat_t - sum G d_i, then x-hat_{t+1|t} (adding hat-w_t if ``predict``)."""
+    def _advance(self, t, y, C, L, K, ff_idx, ff_gains, A, B, predict: bool,
+                 offset: np.ndarray | None = None, wbar: np.ndarray | None = None) -> np.ndarray:
+        """x-hat_t, u_t = K x-hat_t + offset - sum G d_i, then x-hat_{t+1|t}.
+
+        The prediction adds hat-w_t if ``predict`` and the known mean ``wbar``
+        of w_t if given.
+        """
         xhat = self._xpred + (y - self._xpred @ C.T) @ L.T
         u = xhat @ K.T
+        if offset is not None:
+            u = u + offset
         for i, G in zip(ff_idx.tolist(), ff_gains):
             d = self._known.get(i)
             if d is not None:
@@ -140,6 +151,8 @@ class LinearLoop(BatchedPolicy):
         xnext = xhat @ A.T + u @ B.T
         if predict and dt is not None:
             xnext = xnext + dt
+        if wbar is not None:
+            xnext = xnext + wbar
         self._xhat, self._xpred = xhat, xnext
         self._t = t + 1
         return u
@@ -176,8 +189,9 @@ class OnlineController(LinearLoop):
         self.reset()
 
     def reset(self, batch: int | None = None) -> None:
-        """Start a new run at t = 0 with x-hat_{0|-1} = 0 and no revealed forecast."""
-        self._reset_state(batch)
+        """Start a new run at t = 0 with x-hat_{0|-1} = x0_mean and no revealed forecast."""
+        s = self.solution.system
+        self._reset_state(batch, s.x0_mean if s.has_means else None)
 
     # ------------------------------------------------------------------ step
     def step(self, y, revealed: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
@@ -215,4 +229,7 @@ class OnlineController(LinearLoop):
                 )
         s = sol.system
         idx, gains = sol.feedforward(t)
-        return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t], predict=True)
+        means = s.has_means
+        return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t], predict=True,
+                             offset=sol.offset[t] if means else None,
+                             wbar=s.w_mean[t] if means else None)

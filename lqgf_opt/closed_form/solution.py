@@ -24,7 +24,7 @@ class Cost:
     Attributes
     ----------
     total : float
-        J* = lqr + est.
+        J* = lqr + est + mean.
     lqr : float
         Tr(P_0 X) + sum Tr(N_0 hat-W) + sum_t Tr(P_{t+1} tilde-W_t).
     est : float
@@ -42,6 +42,10 @@ class Cost:
         sum over portions of Tr((P_{t+1} - N_0) hat-W): the feedforward's share of ``value``.
     value_filter : float
         classical_est - est: the filter's share of ``value``.
+    mean : float
+        Deterministic LQ cost of the mean trajectory (known means
+        ``system.x0_mean``, ``system.w_mean``; 0 without them).  It is part
+        of ``total`` and of ``classical``.
     """
 
     total: float
@@ -53,6 +57,7 @@ class Cost:
     value: float
     value_control: float
     value_filter: float
+    mean: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in self.__dict__.items()}
@@ -84,6 +89,9 @@ class Solution:
     M_i, M_j, M_stored       the coupling matrices M_{i,j} the forecast needs (use :meth:`M`)
     ff_t, ff_i, ff_gain, ff_start
                              feedforward gains G_{t,i}, sorted by (t, i) (use :meth:`feedforward`)
+    offset : (T, m)          k_t, the law's offset from the known means (zeros without them)
+    x_mean : (T+1, n)        mean state trajectory under the optimal law
+    u_mean : (T, m)          mean input trajectory
     """
 
     system: LQGSystem
@@ -108,6 +116,15 @@ class Solution:
     ff_i: np.ndarray
     ff_gain: np.ndarray
     ff_start: np.ndarray
+    offset: np.ndarray | None = None
+    x_mean: np.ndarray | None = None
+    u_mean: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        s = self.system
+        for name, shape in (("offset", (s.T, s.m)), ("x_mean", (s.T + 1, s.n)), ("u_mean", (s.T, s.m))):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.zeros(shape))
 
     def N0_at(self, t: int, tau: int) -> np.ndarray:
         """N_0(hat-w_t^(tau)) of a declared portion, shape (n, n)."""
@@ -148,7 +165,7 @@ class Solution:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object printed by ``lqgf solve --json``."""
-        return {
+        out = {
             "horizon": self.system.T,
             "dimensions": {"n": self.system.n, "m": self.system.m, "k": self.system.k},
             "cost": self.cost.as_dict(),
@@ -161,4 +178,7 @@ class Solution:
                 for a, b, c, s in zip(self.forecast.t, self.forecast.tau, self.N0, self.savings)
             ],
         }
-
+        if self.system.has_means:
+            out["means"] = {"offset": self.offset.tolist(), "x_mean": self.x_mean.tolist(),
+                            "u_mean": self.u_mean.tolist()}
+        return out

@@ -7,6 +7,7 @@ import numpy as np
 from .coupling import coupling
 from ..model.forecast import Forecast
 from .kalman import FilterResult, covariance_recursions, filter_member
+from .means import mean_part
 from ..model.problem import Problem
 from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
@@ -87,11 +88,15 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
     cl_est = _est_cost(system, P, filt_cl.Sigma)
     classical = base + _tr(P[1:], Wtot) + cl_est
     savings = np.einsum("kij,kji->k", P[forecast.t + 1] - cpl.N0, forecast.cov)
-    total = lqr + est
+    # known means: certainty equivalence adds the same deterministic LQ cost
+    # to the optimal and to the classical cost (the means are no forecast)
+    mp = mean_part(system, ric)
+    total = lqr + est + mp.cost
+    classical += mp.cost
     cost = Cost(
         total=total, lqr=lqr, est=est, forecast=fc_part, classical=classical,
         classical_est=cl_est, value=classical - total,
-        value_control=float(savings.sum()), value_filter=cl_est - est,
+        value_control=float(savings.sum()), value_filter=cl_est - est, mean=mp.cost,
     )
     return Solution(
         system=system, forecast=forecast, cost=cost,
@@ -101,4 +106,5 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
         N0=cpl.N0, savings=savings,
         M_i=cpl.M_i, M_j=cpl.M_j, M_stored=cpl.M,
         ff_t=cpl.ff_t, ff_i=cpl.ff_i, ff_gain=cpl.ff_gain, ff_start=cpl.ff_start,
+        offset=mp.k, x_mean=mp.x, u_mean=mp.u,
     )

@@ -7,32 +7,36 @@ File layout (JSON shown; TOML uses the same keys)::
       "horizon": 50,
       "system": {"A": ..., "B": ..., "C": ..., "Q": ..., "R": ..., "X": ..., "V": ..., "QT": optional},
       "forecast": {"model": "window", "W": ..., "H": 5, "gamma": 0.5, "alpha": 1.0,
-                   "convention": "lookahead"}
+                   "convention": "lookahead"},
+      "constraints": optional list, see :mod:`lqgf_opt.model.constraints`
     }
 
 Each system entry is one matrix or a list of per-step matrices (T of them for
 A, B, Q, R; T+1 for C, V).  Forecast models: ``window`` (W, H, gamma, alpha,
 optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
-(unforecast, portions = list of {t, tau, cov}).
+(unforecast, portions = list of {t, tau, cov}).  ``system`` may also carry
+``x0_mean`` (an n-vector) and ``w_mean`` (one n-vector or T of them).
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from ..exceptions import ProblemFileError
+from .constraints import ChanceConstraint, ExpectedConstraint, parse_constraints
 from .forecast import Forecast
 from .system import LQGSystem
 
 __all__ = ["Problem", "load_problem", "parse_problem"]
 
-_TOP_KEYS = {"horizon", "system", "forecast", "name", "description"}
-_SYSTEM_KEYS = {"A", "B", "C", "Q", "R", "X", "V", "QT"}
-_SYSTEM_REQUIRED = _SYSTEM_KEYS - {"QT"}
+_TOP_KEYS = {"horizon", "system", "forecast", "name", "description", "constraints"}
+_SYSTEM_KEYS = {"A", "B", "C", "Q", "R", "X", "V", "QT", "x0_mean", "w_mean"}
+_SYSTEM_REQUIRED = _SYSTEM_KEYS - {"QT", "x0_mean", "w_mean"}
 _FORECAST_KEYS = {
     "window": ({"W", "H", "gamma", "alpha"}, {"convention"}),
     "preview": ({"W", "H"}, set()),
@@ -43,19 +47,63 @@ _FORECAST_KEYS = {
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """A system, its forecast model and optional metadata."""
+    """A system, its forecast model, optional constraints and metadata.
+
+    Attributes
+    ----------
+    system : LQGSystem
+    forecast : Forecast
+    name, description : str
+    constraints : tuple of ChanceConstraint / ExpectedConstraint
+        Pass the ``constraints`` list of a problem file (a list of dicts); it
+        is validated and boxes are expanded (:func:`~lqgf_opt.model.constraints.parse_constraints`).
+        Empty: the problem of the closed form.
+    constraint_specs : list of dict
+        The constraints as declared (what :meth:`to_dict` writes back).
+    """
 
     system: LQGSystem
     forecast: Forecast
     name: str = ""
     description: str = ""
+    constraints: tuple = ()
+    constraint_specs: list = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
         self.forecast.check_against(self.system.T, self.system.n)
+        items = list(self.constraints)
+        if items and all(isinstance(c, (ChanceConstraint, ExpectedConstraint)) for c in items):
+            specs = self.constraint_specs or [c.as_dict() for c in items]
+            parsed = tuple(items)
+        else:
+            specs = copy.deepcopy(items)
+            s = self.system
+            parsed = parse_constraints(items, n=s.n, m=s.m, T=s.T)
+        object.__setattr__(self, "constraints", parsed)
+        object.__setattr__(self, "constraint_specs", specs)
+
+    @property
+    def constrained(self) -> bool:
+        """True when the problem declares constraints (solved by the stacked program)."""
+        return bool(self.constraints)
 
     def with_forecast(self, forecast: Forecast) -> "Problem":
-        """The same system with another forecast."""
-        return Problem(self.system, forecast, self.name, self.description)
+        """The same system and constraints with another forecast."""
+        return Problem(self.system, forecast, self.name, self.description,
+                       self.constraints, self.constraint_specs)
+
+    def with_system(self, system: LQGSystem) -> "Problem":
+        """Another system (same dimensions) with this forecast; constraints re-validated."""
+        return Problem(system, self.forecast, self.name, self.description,
+                       copy.deepcopy(self.constraint_specs))
+
+    def with_constraints(self, constraints: Any) -> "Problem":
+        """The same problem with another ``constraints`` list (``()``: none)."""
+        return Problem(self.system, self.forecast, self.name, self.description, list(constraints))
+
+    def unconstrained(self) -> "Problem":
+        """The same problem without its constraints."""
+        return Problem(self.system, self.forecast, self.name, self.description)
 
     def to_dict(self) -> dict[str, Any]:
         """The problem-file representation (round-trips through :func:`parse_problem`)."""
@@ -67,6 +115,8 @@ class Problem:
         out["horizon"] = self.system.T
         out["system"] = self.system.to_dict()
         out["forecast"] = self.forecast.to_dict()
+        if self.constraint_specs:
+            out["constraints"] = copy.deepcopy(self.constraint_specs)
         return out
 
 
@@ -97,10 +147,11 @@ def parse_problem(data: Any) -> Problem:
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
             raise ProblemFileError(f"{key}: expected a string")
-    sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT"})
+    sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT", "x0_mean", "w_mean"})
     system = LQGSystem.create(
         sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
         horizon=top["horizon"], QT=sysd.get("QT"),
+        x0_mean=sysd.get("x0_mean"), w_mean=sysd.get("w_mean"),
     )
     fd = top["forecast"]
     if not isinstance(fd, Mapping):
@@ -126,7 +177,10 @@ def parse_problem(data: Any) -> Problem:
         if not isinstance(fd["portions"], list):
             raise ProblemFileError("forecast.portions: expected a list of {t, tau, cov} tables")
         forecast = Forecast.explicit(fd["unforecast"], fd["portions"], horizon=T, n=system.n)
-    return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
+    cons = top.get("constraints", [])
+    if not isinstance(cons, list):
+        raise ProblemFileError(f"constraints: expected a list of tables, found {type(cons).__name__}")
+    return Problem(system, forecast, top.get("name", ""), top.get("description", ""), cons)
 
 
 def load_problem(path: str | Path) -> Problem:

@@ -5,7 +5,7 @@ Conventions (see ``docs/theory.md``)::
     x_{t+1} = A_t x_t + B_t u_t + w_t,   t = 0..T-1
     y_t     = C_t x_t + v_t,             t = 0..T
     J = sum_{t<T} (x_t' Q_t x_t + u_t' R_t u_t) + x_T' Q_T x_T
-    x_0 ~ N(0, X),  v_t ~ N(0, V_t)
+    x_0 ~ N(x0_mean, X),  v_t ~ N(0, V_t),  E w_t = w_mean[t]
 
 The disturbance ``w_t`` and its forecast live in :class:`lqgf_opt.Forecast`.
 """
@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int
+from .means import as_vector, mean_sequence
 from ..exceptions import DimensionError
 
 __all__ = ["LQGSystem"]
@@ -53,6 +54,11 @@ class LQGSystem:
         Covariance of x_0.
     V : ndarray, shape (T+1, k, k)
         Covariances of v_t.
+    x0_mean : ndarray, shape (n,)
+        Mean of x_0 (zeros unless given).
+    w_mean : ndarray, shape (T, n)
+        Known mean of w_t (zeros unless given); the forecast describes the
+        zero-mean rest.
     """
 
     T: int
@@ -66,6 +72,20 @@ class LQGSystem:
     R: np.ndarray
     X: np.ndarray
     V: np.ndarray
+    x0_mean: np.ndarray | None = None
+    w_mean: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        # direct construction (not through create) gets zero means
+        if self.x0_mean is None:
+            object.__setattr__(self, "x0_mean", _frozen(np.zeros(self.n)))
+        if self.w_mean is None:
+            object.__setattr__(self, "w_mean", _frozen(np.zeros((self.T, self.n))))
+
+    @property
+    def has_means(self) -> bool:
+        """True when x0_mean or w_mean is non-zero."""
+        return bool(np.any(self.x0_mean != 0) or np.any(self.w_mean != 0))
 
     @classmethod
     def create(
@@ -80,6 +100,8 @@ class LQGSystem:
         *,
         horizon: int,
         QT: Any = None,
+        x0_mean: Any = None,
+        w_mean: Any = None,
     ) -> "LQGSystem":
         """Validate the data and build the system.
 
@@ -96,6 +118,11 @@ class LQGSystem:
             T >= 1.
         QT : array_like, optional
             Terminal weight; defaults to the last Q.
+        x0_mean : array_like, optional
+            Mean of x_0, an n-vector; defaults to 0.
+        w_mean : array_like, optional
+            Known mean of w_t: one n-vector for every step, or ``horizon`` of
+            them; defaults to 0.
 
         Returns
         -------
@@ -135,10 +162,13 @@ class LQGSystem:
         X_ = check_covariance(as_matrix(X, "system.X", (n, n)), "system.X", per_step=False)
         V_ = check_covariance(as_sequence(V, "system.V", T + 1, (k, k)), "system.V")
         Qfull = np.concatenate([Q_, QT_[None]], axis=0)
+        x0m = np.zeros(n) if x0_mean is None else as_vector(x0_mean, "system.x0_mean", n)
+        wm = np.zeros((T, n)) if w_mean is None else mean_sequence(w_mean, "system.w_mean", T, n)
         return cls(
             T=T, n=n, m=m, k=k,
             A=_frozen(A_), B=_frozen(B_), C=_frozen(C_), Q=_frozen(Qfull),
             R=_frozen(R_), X=_frozen(X_), V=_frozen(V_),
+            x0_mean=_frozen(x0m), w_mean=_frozen(wm),
         )
 
     @property
@@ -152,14 +182,21 @@ class LQGSystem:
             raise DimensionError("with_horizon: only a time-invariant system can be re-horizoned")
         return LQGSystem.create(
             self.A[0], self.B[0], self.C[0], self.Q[0], self.R[0], self.X, self.V[0],
-            horizon=horizon, QT=self.QT,
+            horizon=horizon, QT=self.QT, x0_mean=self.x0_mean, w_mean=self.w_mean[0],
+        )
+
+    def with_means(self, x0_mean: Any = None, w_mean: Any = None) -> "LQGSystem":
+        """The same system with other known means (None: zero)."""
+        return LQGSystem.create(
+            self.A, self.B, self.C, self.Q[: self.T], self.R, self.X, self.V,
+            horizon=self.T, QT=self.QT, x0_mean=x0_mean, w_mean=w_mean,
         )
 
     def is_time_invariant(self) -> bool:
         """True when every per-step matrix is the same at every step."""
         return all(
             bool(np.all(arr == arr[0]))
-            for arr in (self.A, self.B, self.C, self.Q[: self.T], self.R, self.V)
+            for arr in (self.A, self.B, self.C, self.Q[: self.T], self.R, self.V, self.w_mean)
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -169,8 +206,13 @@ class LQGSystem:
                 return arr[0].tolist()
             return arr.tolist()
 
-        return {
+        out = {
             "A": enc(self.A), "B": enc(self.B), "C": enc(self.C),
             "Q": enc(self.Q[: self.T]), "QT": self.QT.tolist(), "R": enc(self.R),
             "X": self.X.tolist(), "V": enc(self.V),
         }
+        if np.any(self.x0_mean != 0):
+            out["x0_mean"] = self.x0_mean.tolist()
+        if np.any(self.w_mean != 0):
+            out["w_mean"] = enc(self.w_mean)
+        return out
