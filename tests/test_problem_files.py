@@ -91,7 +91,7 @@ def test_time_varying_example_verifies():
     from lqgf_opt.verify.crosscheck import verify
 
     prob = load_problem(EXAMPLES / "time_varying.json")
-    assert not prob.system.is_time_invariant() and prob.forecast.model == "explicit"
+    assert not prob.system.is_time_invariant and prob.forecast.model == "explicit"
     assert np.any(prob.system.V == 0) and prob.system.QT[0, 0] == 10.0
     rep = verify(prob, "cvxpy")
     assert rep.passed, rep.table()

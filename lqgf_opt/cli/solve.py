@@ -33,7 +33,7 @@ def summary(problem, sol, source: str = "") -> str:
     title = problem.name or source or "problem"
     lines.append(f"lqgf solve: {title}")
     lines.append(f"  horizon T={sysm.T}, n={sysm.n}, m={sysm.m}, k={sysm.k}, "
-                 f"{'time-invariant' if sysm.is_time_invariant() else 'time-varying'}")
+                 f"{'time-invariant' if sysm.is_time_invariant else 'time-varying'}")
     params = ", ".join(f"{k}={v}" for k, v in fc.params.items() if k != "W")
     lines.append(f"  forecast: {fc.model}{' (' + params + ')' if params else ''}, {fc.K} portions")
     lines.append("")

@@ -109,6 +109,11 @@ class Solution:
     ff_gain: np.ndarray
     ff_start: np.ndarray
 
+    def __repr__(self) -> str:
+        s = self.system
+        return (f"Solution(J*={self.cost.total:.8g}, T={s.T}, n={s.n}, m={s.m}, k={s.k}, "
+                f"forecast {self.forecast.model!r} with {self.forecast.K} portions)")
+
     def N0_at(self, t: int, tau: int) -> np.ndarray:
         """N_0(hat-w_t^(tau)) of a declared portion, shape (n, n)."""
         return self.N0[self.forecast.index(t, tau)]

@@ -342,6 +342,11 @@ class Forecast:
             ],
         }
 
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.params.items() if k != "W")
+        return (f"Forecast(model={self.model!r}, T={self.T}, n={self.n}, K={self.K} portions"
+                f"{', ' + shown if shown else ''})")
+
     def check_against(self, T: int, n: int) -> None:
         """Raise unless this forecast fits a system of horizon T and state dimension n."""
         if self.T != T:

@@ -53,6 +53,10 @@ class Problem:
     def __post_init__(self) -> None:
         self.forecast.check_against(self.system.T, self.system.n)
 
+    def __repr__(self) -> str:
+        named = f"name={self.name!r}, " if self.name else ""
+        return f"Problem({named}system={self.system!r}, forecast={self.forecast!r})"
+
     def with_forecast(self, forecast: Forecast) -> "Problem":
         """The same system with another forecast."""
         return Problem(self.system, forecast, self.name, self.description)

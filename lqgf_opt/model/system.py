@@ -13,6 +13,7 @@ The disturbance ``w_t`` and its forecast live in :class:`lqgf_opt.Forecast`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -148,19 +149,27 @@ class LQGSystem:
 
     def with_horizon(self, horizon: int) -> "LQGSystem":
         """The same system over another horizon (time-invariant systems only)."""
-        if not self.is_time_invariant():
+        if not self.is_time_invariant:
             raise DimensionError("with_horizon: only a time-invariant system can be re-horizoned")
         return LQGSystem.create(
             self.A[0], self.B[0], self.C[0], self.Q[0], self.R[0], self.X, self.V[0],
             horizon=horizon, QT=self.QT,
         )
 
+    @cached_property
     def is_time_invariant(self) -> bool:
-        """True when every per-step matrix is the same at every step."""
+        """True when every per-step matrix (A, B, C, Q before Q_T, R, V) is the same at every step.
+
+        A property, like ``T`` and ``n`` (it was a method before 0.2).
+        """
         return all(
             bool(np.all(arr == arr[0]))
             for arr in (self.A, self.B, self.C, self.Q[: self.T], self.R, self.V)
         )
+
+    def __repr__(self) -> str:
+        kind = "time-invariant" if self.is_time_invariant else "time-varying"
+        return f"LQGSystem(T={self.T}, n={self.n}, m={self.m}, k={self.k}, {kind})"
 
     def to_dict(self) -> dict[str, Any]:
         """Problem-file representation (matrices as nested lists)."""
