@@ -126,6 +126,11 @@ class Solution:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.zeros(shape))
 
+    def __repr__(self) -> str:
+        s = self.system
+        return (f"Solution(J*={self.cost.total:.8g}, T={s.T}, n={s.n}, m={s.m}, k={s.k}, "
+                f"forecast {self.forecast.model!r} with {self.forecast.K} portions)")
+
     def N0_at(self, t: int, tau: int) -> np.ndarray:
         """N_0(hat-w_t^(tau)) of a declared portion, shape (n, n)."""
         return self.N0[self.forecast.index(t, tau)]

@@ -87,6 +87,10 @@ class Problem:
         """True when the problem declares constraints (solved by the stacked program)."""
         return bool(self.constraints)
 
+    def __repr__(self) -> str:
+        named = f"name={self.name!r}, " if self.name else ""
+        return f"Problem({named}system={self.system!r}, forecast={self.forecast!r})"
+
     def with_forecast(self, forecast: Forecast) -> "Problem":
         """The same system and constraints with another forecast."""
         return Problem(self.system, forecast, self.name, self.description,

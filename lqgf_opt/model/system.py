@@ -13,6 +13,7 @@ The disturbance ``w_t`` and its forecast live in :class:`lqgf_opt.Forecast`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -178,7 +179,7 @@ class LQGSystem:
 
     def with_horizon(self, horizon: int) -> "LQGSystem":
         """The same system over another horizon (time-invariant systems only)."""
-        if not self.is_time_invariant():
+        if not self.is_time_invariant:
             raise DimensionError("with_horizon: only a time-invariant system can be re-horizoned")
         return LQGSystem.create(
             self.A[0], self.B[0], self.C[0], self.Q[0], self.R[0], self.X, self.V[0],
@@ -192,12 +193,20 @@ class LQGSystem:
             horizon=self.T, QT=self.QT, x0_mean=x0_mean, w_mean=w_mean,
         )
 
+    @cached_property
     def is_time_invariant(self) -> bool:
-        """True when every per-step matrix is the same at every step."""
+        """True when every per-step matrix (A, B, C, Q before Q_T, R, V) is the same at every step.
+
+        A property, like ``T`` and ``n`` (it was a method before 0.2).
+        """
         return all(
             bool(np.all(arr == arr[0]))
             for arr in (self.A, self.B, self.C, self.Q[: self.T], self.R, self.V, self.w_mean)
         )
+
+    def __repr__(self) -> str:
+        kind = "time-invariant" if self.is_time_invariant else "time-varying"
+        return f"LQGSystem(T={self.T}, n={self.n}, m={self.m}, k={self.k}, {kind})"
 
     def to_dict(self) -> dict[str, Any]:
         """Problem-file representation (matrices as nested lists)."""
