@@ -26,11 +26,11 @@ STACKED = PKG / "stacked"
 
 #: package-internal modules the program may use (besides its own)
 ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.problem", "lqgf_opt.exceptions",
-           "lqgf_opt.model._validate"}
+           "lqgf_opt.model._validate", "lqgf_opt.model.constraints", "lqgf_opt.model.means"}
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",
-               "functools", "itertools", "collections"}
+               "functools", "itertools", "collections", "copy"}
 
 
 def _module_name(path: Path) -> str:

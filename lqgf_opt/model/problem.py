@@ -89,7 +89,8 @@ class Problem:
 
     def __repr__(self) -> str:
         named = f"name={self.name!r}, " if self.name else ""
-        return f"Problem({named}system={self.system!r}, forecast={self.forecast!r})"
+        cons = f", {len(self.constraints)} constraints" if self.constraints else ""
+        return f"Problem({named}system={self.system!r}, forecast={self.forecast!r}{cons})"
 
     def with_forecast(self, forecast: Forecast) -> "Problem":
         """The same system and constraints with another forecast."""

@@ -195,7 +195,7 @@ class LQGSystem:
 
     @cached_property
     def is_time_invariant(self) -> bool:
-        """True when every per-step matrix (A, B, C, Q before Q_T, R, V) is the same at every step.
+        """True when every per-step array (A, B, C, Q before Q_T, R, V, w_mean) is the same at every step.
 
         A property, like ``T`` and ``n`` (it was a method before 0.2).
         """
