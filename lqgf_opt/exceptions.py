@@ -16,6 +16,7 @@ __all__ = [
     "ForecastError",
     "ProblemFileError",
     "SolverError",
+    "InfeasibleError",
     "MissingDependencyError",
 ]
 
@@ -42,6 +43,20 @@ class ProblemFileError(ValidationError):
 
 class SolverError(LqgfError, RuntimeError):
     """A numerical solver did not return an optimal, accurate solution."""
+
+
+class InfeasibleError(SolverError):
+    """A constrained problem has no feasible causal affine policy.
+
+    ``conflicts`` lists the constraints that carry weight in the solver's
+    infeasibility certificate: tuples (index, step, weight), index into the
+    file's ``constraints`` list, step None for a budget.  The CLI exits with
+    status 3.
+    """
+
+    def __init__(self, message: str, conflicts: list | None = None) -> None:
+        super().__init__(message)
+        self.conflicts = list(conflicts or [])
 
 
 class MissingDependencyError(LqgfError, ImportError):

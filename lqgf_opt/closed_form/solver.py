@@ -40,14 +40,20 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
 
     Returns
     -------
-    Solution
+    Solution or ConstrainedSolution
         Riccati and filter arrays, N_0 of every portion, the optimal law's
         gains (see :meth:`Solution.controller`) and the cost decomposition.
+        A problem with ``constraints`` is solved by the stacked program
+        instead (:func:`lqgf_opt.constrained.solve_constrained`): a
+        :class:`~lqgf_opt.constrained.ConstrainedSolution`, whose
+        ``.policy()`` is the best causal affine policy.
 
     Raises
     ------
     DimensionError
         The forecast's horizon or state dimension differs from the system's.
+    InfeasibleError, SolverError
+        A constrained problem is infeasible or its program was not solved.
 
     Examples
     --------
@@ -60,6 +66,12 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
     if isinstance(system, Problem):
         if forecast is not None:
             raise TypeError("solve(problem) takes no separate forecast")
+        if system.constrained:
+            # constraints: the closed form no longer applies; the stacked
+            # program finds the best causal affine policy
+            from ..constrained import solve_constrained
+
+            return solve_constrained(system)
         system, forecast = system.system, system.forecast
     if forecast is None:
         raise TypeError("solve(system, forecast): forecast is required")

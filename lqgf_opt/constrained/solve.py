@@ -1,0 +1,208 @@
+"""Solve a constrained problem with the stacked program (``lqgf solve`` on a file with constraints)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..exceptions import InfeasibleError, SolverError, ValidationError
+from ..model.problem import Problem
+from ..simulation.violations import exact_constraint_values
+from .solution import ConstrainedCost, ConstrainedSolution
+
+__all__ = ["solve_constrained", "BACKENDS", "ACTIVE_RTOL", "describe_constraint"]
+
+#: Modelling layers of the constrained program (both solve with Clarabel).
+BACKENDS = ("cvxpy", "casadi")
+
+#: A step is reported active when its margin b - a'zbar - kappa sigma (from
+#: the solver) is below this fraction of 1 + |b|.  SOC solutions are
+#: accurate to about sqrt(tolerance) ~ 3e-5 of the scale.
+ACTIVE_RTOL = 1e-5
+
+
+def describe_constraint(c) -> str:
+    """``constraints[i] (chance on u, upper side of u[0])`` and the like."""
+    head = f"constraints[{c.index}]"
+    if c.origin is not None:
+        o = c.origin
+        return f"{head} (box on {c.signal}, {o['side']} side of {c.signal}[{o['component']}])"
+    if c.type == "chance":
+        return f"{head} (chance on {c.signal}: {c.describe()})"
+    return f"{head} (expected budget on {c.signal}, {c.budget:g})"
+
+
+def _conflicts(prog, y: np.ndarray) -> list[tuple[int, Any, float]]:
+    from ..stacked.constraints import certificate_weights
+
+    out = []
+    for pos, step, w in certificate_weights(prog.rows, y[prog.neq:]):
+        if pos < 0:
+            continue
+        out.append((pos, step, w))
+    return out
+
+
+def _infeasible_message(problem: Problem, conflicts: list, label: str) -> str:
+    cons = problem.constraints
+    if not conflicts:
+        return (f"infeasible: no causal affine policy satisfies the constraints ({label}); "
+                "the certificate puts no weight on any constraint")
+    by: dict[int, list] = {}
+    for pos, step, w in conflicts:
+        by.setdefault(pos, []).append((step, w))
+    parts = []
+    for pos, items in sorted(by.items(), key=lambda kv: -max(w for _, w in kv[1])):
+        steps = sorted(s for s, _ in items if s is not None)
+        where = "" if not steps else " at step" + ("s " if len(steps) > 1 else " ") + _ranges(steps)
+        parts.append(f"{describe_constraint(cons[pos])}{where}")
+    return ("infeasible: no causal affine policy satisfies the constraints; these conflict "
+            f"(weight in Clarabel's infeasibility certificate, {label}): " + "; ".join(parts))
+
+
+def _ranges(steps: list[int]) -> str:
+    out, start, prev = [], steps[0], steps[0]
+    for s in steps[1:] + [None]:
+        if s is not None and s == prev + 1:
+            prev = s
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if s is not None:
+            start = prev = s
+    return ", ".join(out)
+
+
+def solve_constrained(
+    problem: Problem,
+    *,
+    backend: str = "cvxpy",
+    options: dict | None = None,
+) -> ConstrainedSolution:
+    """The best causal affine policy of a problem with constraints.
+
+    Parameters
+    ----------
+    problem : Problem
+        With ``constraints`` (an empty list gives the unconstrained optimum,
+        J* up to solver accuracy).
+    backend : {"cvxpy", "casadi"}
+        Modelling layer; both solve with Clarabel.
+    options : dict, optional
+        Clarabel settings over :data:`lqgf_opt.stacked.conic.CONSTRAINED_TOLERANCES`.
+
+    Returns
+    -------
+    ConstrainedSolution
+
+    Raises
+    ------
+    InfeasibleError
+        No causal affine policy satisfies the constraints; ``conflicts``
+        and the message name the constraints in the certificate.
+    SolverError
+        Any other failure (iteration limit, numerical trouble, inaccurate);
+        the message gives the status.
+    ValidationError
+        Unknown backend.
+
+    Examples
+    --------
+    >>> from lqgf_opt import load_problem
+    >>> sol = solve_constrained(load_problem("examples/robot_constrained.json"))  # doctest: +SKIP
+    >>> sol.cost.price >= 0  # doctest: +SKIP
+    True
+    """
+    from ..closed_form.solver import solve as solve_closed
+    from ..stacked import build_structure
+    from ..stacked.conic import build_conic, conic_residuals, solve_conic_clarabel
+    from ..stacked.constraints import block_values
+
+    if backend not in BACKENDS:
+        raise ValidationError(f"backend: must be one of {list(BACKENDS)}, found {backend!r}")
+    cons = problem.constraints
+    st = build_structure(problem.system, problem.forecast)
+    prog = build_conic(st, cons)
+    extra: dict = {}
+    if backend == "cvxpy":
+        from ..stacked.constrained_cvxpy import solve_conic_cvxpy
+
+        out = solve_conic_cvxpy(prog, options=options)
+    else:
+        from ..stacked.constrained_casadi import solve_conic_casadi
+
+        out, extra = solve_conic_casadi(st, cons, prog, options=options)
+    if out.status == "infeasible":
+        y = out.y
+        source = out.label
+        if y is None or backend == "cvxpy":
+            # CVXPY hands back no certificate: Clarabel's API on the same data gives it
+            cert = solve_conic_clarabel(prog.P, prog.A, prog.b, prog.cones, options=options,
+                                        label="clarabel certificate")
+            y, source = cert.y, f"{out.label}; certificate from Clarabel's API on the same data"
+        conflicts = _conflicts(prog, y)
+        named = [(cons[p].index, s, w) for p, s, w in conflicts]
+        raise InfeasibleError(_infeasible_message(problem, conflicts, source), named)
+    if out.status != "optimal" or out.v is None:
+        raise SolverError(f"{out.label}: the constrained program was not solved: status "
+                          f"{out.status!r} (solver status {out.solver_status!r}; attempts: "
+                          f"{', '.join(out.attempts)})")
+    v = out.v
+    z, xbar, ubar, _sigma = prog.split(v)
+    T = st.T
+    Y = [st.slab(z, "Y", t) for t in range(T)]
+    Phi_x_all, Phi_u_all = st.responses(z)
+    npr = st.n_primitive
+    Phi_x, Phi_u = Phi_x_all[:, :, :npr], Phi_u_all[:, :, :npr]
+    F, G = {}, []
+    fc = problem.forecast
+    for j in range(fc.K):
+        sl = st.primitive_columns("portion", j)
+        g = st.groups_of("portion")[j]
+        G.append(np.asarray(st.group_sqrt[g]))
+        if sl.stop > sl.start:
+            for t in range(int(fc.tau[j]), T):
+                F[(t, j)] = Phi_u[t][:, sl]
+    args = {"ubar": ubar, "Y": Y, "F": F, "G": G}
+    from .policy import AffinePolicy
+
+    policy = AffinePolicy(problem.system, fc, **args)
+    exact = exact_constraint_values(policy, problem, name="constrained")
+    unconstrained = solve_closed(problem.unconstrained()).cost.total
+    s = problem.system
+    mean_cost = float(np.einsum("ti,tij,tj->", xbar, s.Q, xbar) + np.einsum("ti,tij,tj->", ubar, s.R, ubar))
+    cost = ConstrainedCost(total=exact.cost, mean=mean_cost, unconstrained=unconstrained,
+                           price=exact.cost - unconstrained)
+    y = out.y
+    bv = block_values(prog.rows, v, None if y is None else y[prog.neq:])
+    steps: list[list[dict]] = [[] for _ in cons]
+    for blk, val in zip(prog.rows.blocks, bv):
+        if blk.position < 0:
+            continue
+        c = cons[blk.position]
+        if c.type == "chance":
+            scale = 1.0 + abs(c.bound)
+            steps[blk.position].append({"step": blk.step, "margin": val["margin"], "dual": val["dual"],
+                                        "active": val["margin"] <= ACTIVE_RTOL * scale})
+        else:
+            root = np.sqrt(c.budget)
+            dual = None if val["dual"] is None else val["dual"] / (2.0 * root)   # dJ/d budget
+            active = val["margin"] <= ACTIVE_RTOL * (1.0 + root)
+            steps[blk.position] = [{"step": t, "margin": val["margin"], "dual": dual, "active": active}
+                                   for t in c.steps]
+    residuals = conic_residuals(prog, v, y)
+    solver = {
+        "name": f"{out.label}", "backend": backend, "solver_status": out.solver_status,
+        "build_s": out.build_s, "solve_s": out.solve_s, "iterations": out.iterations,
+        "kkt_residuals": residuals, "clarabel_info": out.info, "attempts": out.attempts,
+        "settings": {k: v_ for k, v_ in out.settings.items() if not isinstance(v_, dict)},
+        "size": {"unknowns": int(prog.nv), "rows": int(prog.A.shape[0]),
+                 "cones": int(len(prog.cones) - 1)},
+    }
+    if extra:
+        solver["casadi_vs_scipy_data"] = extra
+    return ConstrainedSolution(
+        problem=problem, route="stacked", backend=backend, status="optimal", cost=cost,
+        program_cost=0.5 * float(v @ (prog.P @ v)), x_mean=xbar, u_mean=ubar,
+        Phi_x=Phi_x, Phi_u=Phi_u, exact=exact, steps=steps, solver=solver, _policy_args=args,
+    )

@@ -1,0 +1,286 @@
+"""The constrained stacked program as one conic problem, and Clarabel on it.
+
+``minimise 1/2 v' P v  s.t.  A v + s = b,  s in K`` over ``v = [z; xbar; ubar;
+sigma]`` (:mod:`.constraints`), with ``P = 2 blkdiag(H, Q.., R.., 0)`` so that
+the objective is E J itself.  ``K`` is the zero cone of the equalities
+(responses and mean trajectory) followed by the constraints' cones.
+
+The statuses of every route are mapped to one vocabulary (:data:`STATUSES`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..exceptions import ValidationError, missing_dependency
+from .constraints import ConstraintRows, constraint_rows, mean_equality, mean_layout, mean_weight
+from .structure import StackedStructure
+
+__all__ = [
+    "STATUSES", "CONSTRAINED_TOLERANCES", "CONSTRAINED_ATTEMPTS", "ConicProgram",
+    "ConicOutcome", "build_conic", "clarabel_status", "solve_conic_clarabel", "conic_residuals",
+]
+
+#: The status vocabulary of the constrained routes.
+STATUSES = ("optimal", "infeasible", "unbounded", "inaccurate", "failed")
+
+#: Clarabel tolerances of the constrained program.  Second-order-cone
+#: solutions are accurate to about the square root of the tolerance; 1e-9
+#: on the gaps and residuals gives costs of the two routes within 1e-8
+#: relative on the robot (the verify check is 1e-6) while Clarabel still
+#: ends at ``Solved``: at 1e-10 it stalls at ``AlmostSolved`` on the robot's
+#: binding input boxes.
+CONSTRAINED_TOLERANCES = {
+    "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "tol_ktratio": 1e-7,
+    "iterative_refinement_reltol": 1e-13, "iterative_refinement_abstol": 1e-12,
+    "iterative_refinement_max_iter": 10, "direct_solve_method": "qdldl",
+    "max_iter": 200,
+}
+#: Settings tried in turn over :data:`CONSTRAINED_TOLERANCES` when Clarabel
+#: stops short of ``Solved`` for accuracy reasons (not for infeasibility).
+CONSTRAINED_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {})
+
+_MAP = {
+    "Solved": "optimal", "PrimalInfeasible": "infeasible", "AlmostPrimalInfeasible": "infeasible",
+    "DualInfeasible": "unbounded", "AlmostDualInfeasible": "unbounded", "AlmostSolved": "inaccurate",
+}
+_RETRY = ("AlmostSolved", "MaxIterations", "MaxTime", "NumericalError", "InsufficientProgress")
+
+
+def clarabel_status(status: str) -> str:
+    """Clarabel's status in the vocabulary of :data:`STATUSES`."""
+    return _MAP.get(str(status), "failed")
+
+
+@dataclass(frozen=True, eq=False)
+class ConicProgram:
+    """Conic data of the constrained program.
+
+    Attributes
+    ----------
+    structure : StackedStructure
+    constraints : tuple
+        The expanded constraints, aligned with ``rows.blocks[*].position``.
+    P : scipy.sparse.csc_matrix, shape (nv, nv)
+    A : scipy.sparse.csc_matrix, shape (rows, nv)
+    b : ndarray
+    cones : list of (kind, dim)
+        ``("zero", neq)`` first, then ``rows.cones``.
+    neq : int
+        Equality rows (responses, then the mean trajectory).
+    rows : ConstraintRows
+        The constraint rows (``A[neq:]``, ``b[neq:]``).
+    nv : int
+    build_s : float
+    """
+
+    structure: StackedStructure
+    constraints: tuple
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    b: np.ndarray
+    cones: list
+    neq: int
+    rows: ConstraintRows
+    nv: int
+    build_s: float
+
+    def split(self, v: np.ndarray):
+        """(z, xbar (T+1, n), ubar (T, m), sigma) of a solution vector."""
+        lay = mean_layout(self.structure)
+        z, xb, ub = lay.split(np.asarray(v)[: lay.nv])
+        return z, xb, ub, np.asarray(v)[lay.nv:]
+
+
+def build_conic(st: StackedStructure, constraints: Sequence) -> ConicProgram:
+    """Assemble the constrained program's conic data (pure scipy).
+
+    Parameters
+    ----------
+    st : StackedStructure
+        Without probes.
+    constraints : sequence of ChanceConstraint / ExpectedConstraint
+
+    Returns
+    -------
+    ConicProgram
+    """
+    if st.probes:
+        raise ValidationError("the constrained program is built without probe columns")
+    t0 = time.perf_counter()
+    lay = mean_layout(st)
+    rows = constraint_rows(st, constraints)
+    nv = lay.nv + rows.n_aux
+    Aeq, beq = st.equality()
+    Am, bm = mean_equality(st)
+    pad = sp.csc_matrix((Aeq.shape[0], nv - lay.nz))
+    A = sp.vstack([sp.hstack([Aeq, pad]), sp.hstack([Am, sp.csc_matrix((Am.shape[0], rows.n_aux))]),
+                   rows.A], format="csc")
+    b = np.concatenate([beq, bm, rows.b])
+    P = 2.0 * sp.block_diag([st.objective(), mean_weight(st), sp.csc_matrix((rows.n_aux, rows.n_aux))],
+                            format="csc")
+    neq = Aeq.shape[0] + Am.shape[0]
+    cones = [("zero", neq)] + list(rows.cones)
+    return ConicProgram(structure=st, constraints=tuple(constraints), P=P, A=A, b=b, cones=cones,
+                        neq=neq, rows=rows, nv=nv, build_s=time.perf_counter() - t0)
+
+
+def _clarabel(extra: str):
+    try:
+        import clarabel
+    except ImportError:
+        raise missing_dependency("clarabel", extra) from None
+    return clarabel
+
+
+@dataclass(frozen=True, eq=False)
+class ConicOutcome:
+    """One solve of the constrained program (any route).
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`STATUSES`.
+    solver_status : str
+        The solver's own status (of the last attempt).
+    v : ndarray or None
+        Primal solution (None unless a point was returned).
+    y : ndarray or None
+        Multipliers in Clarabel's convention ``P v + A' y = 0``, over all rows;
+        for ``infeasible`` the certificate.
+    iterations : int
+    build_s, solve_s : float
+    info : dict
+        Solver-reported residuals and gaps.
+    attempts : list of str
+    label : str
+        ``"cvxpy/clarabel"`` or ``"casadi/clarabel"``.
+    """
+
+    status: str
+    solver_status: str
+    v: np.ndarray | None
+    y: np.ndarray | None
+    iterations: int
+    build_s: float
+    solve_s: float
+    info: dict
+    attempts: list
+    label: str
+    settings: dict = field(default_factory=dict)
+
+
+def _attempts(options: dict | None) -> list[dict]:
+    out: list[dict] = []
+    for step in CONSTRAINED_ATTEMPTS:
+        merged = {**CONSTRAINED_TOLERANCES, **step, **(options or {})}
+        if merged not in out:
+            out.append(merged)
+    return out
+
+
+def solve_conic_clarabel(
+    P: sp.spmatrix, A: sp.spmatrix, b: np.ndarray, cones: Sequence[tuple[str, int]], *,
+    options: dict | None = None, label: str = "clarabel", extra: str = "cvxpy", build_s: float = 0.0,
+) -> ConicOutcome:
+    """Clarabel's own API on conic data; statuses mapped, nothing raised for a failed solve.
+
+    Parameters
+    ----------
+    P, A, b, cones
+        ``minimise 1/2 v'Pv  s.t.  A v + s = b, s in K`` (cones as (kind, dim),
+        kind in "zero", "nonneg", "soc").
+    options : dict, optional
+        Clarabel settings over :data:`CONSTRAINED_TOLERANCES`.
+
+    Returns
+    -------
+    ConicOutcome
+    """
+    clarabel = _clarabel(extra)
+    from .clarabel_qp import clarabel_settings
+
+    objs = []
+    for kind, dim in cones:
+        if kind == "zero":
+            objs.append(clarabel.ZeroConeT(int(dim)))
+        elif kind == "nonneg":
+            objs.append(clarabel.NonnegativeConeT(int(dim)))
+        elif kind == "soc":
+            objs.append(clarabel.SecondOrderConeT(int(dim)))
+        else:
+            raise ValidationError(f"{label}: unknown cone kind {kind!r}")
+    Pu = sp.csc_matrix(sp.triu(sp.csc_matrix(P)))
+    A = sp.csc_matrix(A)
+    q = np.zeros(A.shape[1])
+    attempts: list[str] = []
+    t0 = time.perf_counter()
+    for opts in _attempts(options):
+        solver = clarabel.DefaultSolver(Pu, q, A, np.asarray(b, dtype=float), objs,
+                                        clarabel_settings(extra=extra, **opts))
+        sol = solver.solve()
+        st = str(sol.status)
+        attempts.append(st)
+        if st not in _RETRY:
+            break
+    solve_s = time.perf_counter() - t0
+    status = clarabel_status(st)
+    v = np.asarray(sol.x, dtype=float) if status in ("optimal", "inaccurate") else None
+    y = np.asarray(sol.z, dtype=float)
+    if v is not None and not np.all(np.isfinite(v)):
+        status, v = "failed", None
+    info = {"res_primal": float(sol.r_prim), "res_dual": float(sol.r_dual)}
+    try:
+        full = solver.get_info()
+        info.update(gap_abs=float(full.gap_abs), gap_rel=float(full.gap_rel))
+    except AttributeError:
+        pass
+    return ConicOutcome(status=status, solver_status=st, v=v, y=y, iterations=int(sol.iterations),
+                        build_s=build_s, solve_s=solve_s, info=info, attempts=attempts, label=label,
+                        settings=dict(opts))
+
+
+def conic_residuals(prog: ConicProgram, v: np.ndarray, y: np.ndarray | None) -> dict:
+    """KKT residuals recomputed from the program's own data.
+
+    Returns
+    -------
+    dict
+        ``primal``: ||A_eq v - b_eq||_inf / (1 + ||b||_inf); ``cone``: the
+        largest cone violation of ``s = b - A v`` (relative to 1 + ||b||_inf);
+        ``stationarity``: ||P v + A' y||_inf / (1 + ||P v||_inf);
+        ``complementarity``: |s' y| / (1 + |v'Pv/2|); ``dual_cone``: largest
+        violation of y in K*.  The last three are None without multipliers.
+    """
+    v = np.asarray(v, dtype=float)
+    r = prog.b - prog.A @ v
+    bscale = 1.0 + float(np.max(np.abs(prog.b), initial=0.0))
+    out: dict = {"primal": float(np.max(np.abs(r[: prog.neq]), initial=0.0)) / bscale}
+
+    def cone_violation(vec):
+        worst = 0.0
+        for blk in prog.rows.blocks:
+            seg = vec[prog.neq + blk.row0: prog.neq + blk.row0 + blk.dim]
+            if blk.kind == "soc":
+                worst = max(worst, float(np.linalg.norm(seg[1:]) - seg[0]))
+            else:
+                worst = max(worst, float(-seg.min()))
+        return worst
+
+    out["cone"] = cone_violation(r) / bscale
+    if y is None:
+        out.update(stationarity=None, complementarity=None, dual_cone=None)
+        return out
+    y = np.asarray(y, dtype=float)
+    Pv = prog.P @ v
+    g = Pv + prog.A.T @ y
+    out["stationarity"] = float(np.max(np.abs(g), initial=0.0) / (1.0 + np.max(np.abs(Pv), initial=0.0)))
+    obj = 0.5 * float(v @ Pv)
+    out["complementarity"] = abs(float(r[prog.neq:] @ y[prog.neq:])) / (1.0 + abs(obj))
+    out["dual_cone"] = cone_violation(y) / (1.0 + float(np.max(np.abs(y), initial=0.0)))
+    return out
