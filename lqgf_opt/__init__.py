@@ -10,8 +10,12 @@ from .exceptions import (
     ForecastError,
     LqgfError,
     MissingDependencyError,
+    NotDetectableError,
+    NotStabilizableError,
     ProblemFileError,
     SolverError,
+    StationaryError,
+    UnitCircleModeError,
     ValidationError,
 )
 from .model.forecast import Forecast
@@ -19,6 +23,9 @@ from .model.problem import Problem, load_problem, parse_problem
 from .closed_form.solution import Cost, Solution
 from .closed_form.solver import solve
 from .model.system import LQGSystem
+from .model.stationary import StationaryForecast, StationarySystem
+from .closed_form.stationary_solution import StationaryCost, StationarySolution
+from .closed_form.stationary_controller import StationaryController
 
 __version__ = "0.1.0"
 
@@ -27,4 +34,7 @@ __all__ = [
     "Solution", "Cost", "OnlineController", "Policy",
     "LqgfError", "ValidationError", "DimensionError", "ForecastError",
     "ProblemFileError", "SolverError", "MissingDependencyError", "__version__",
+    "StationarySystem", "StationaryForecast", "StationarySolution", "StationaryCost",
+    "StationaryController", "StationaryError", "NotStabilizableError", "NotDetectableError",
+    "UnitCircleModeError",
 ]

@@ -16,6 +16,10 @@ __all__ = [
     "ForecastError",
     "ProblemFileError",
     "SolverError",
+    "StationaryError",
+    "NotStabilizableError",
+    "NotDetectableError",
+    "UnitCircleModeError",
     "MissingDependencyError",
 ]
 
@@ -42,6 +46,31 @@ class ProblemFileError(ValidationError):
 
 class SolverError(LqgfError, RuntimeError):
     """A numerical solver did not return an optimal, accurate solution."""
+
+
+class StationaryError(ValidationError):
+    """A stationary (infinite-horizon) problem has no stabilising stationary solution.
+
+    The subclasses say which condition fails; the message names the mode of A
+    (its eigenvalue), the pair that fails the test and why it matters.
+    """
+
+
+class NotStabilizableError(StationaryError):
+    """(A, B) is not stabilisable: a mode with |lambda| >= 1 that no input reaches."""
+
+
+class NotDetectableError(StationaryError):
+    """(A, C) is not detectable: a mode with |lambda| >= 1 that no output sees."""
+
+
+class UnitCircleModeError(StationaryError):
+    """A Riccati equation has no stabilising solution because of a mode on the unit circle.
+
+    For the control equation: a mode with |lambda| = 1 that Q does not weight;
+    for a filter equation: a mode with |lambda| = 1 that the filter's process
+    noise (tilde-W, or W for the classical filter) does not excite.
+    """
 
 
 class MissingDependencyError(LqgfError, ImportError):

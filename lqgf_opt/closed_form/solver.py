@@ -11,6 +11,9 @@ from ..model.problem import Problem
 from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
 from ..model.system import LQGSystem
+from ..exceptions import DimensionError
+from ..model.stationary import StationaryForecast, StationarySystem
+from .stationary import solve_stationary
 
 __all__ = ["solve"]
 
@@ -27,7 +30,8 @@ def _est_cost(system: LQGSystem, P: np.ndarray, Sigma: np.ndarray) -> float:
     return first + second
 
 
-def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solution:
+def solve(system: LQGSystem | StationarySystem | Problem,
+          forecast: Forecast | StationaryForecast | None = None) -> Solution:
     """Solve the finite-horizon LQG problem with disturbance forecast in closed form.
 
     Parameters
@@ -39,14 +43,20 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
 
     Returns
     -------
-    Solution
+    Solution or StationarySolution
         Riccati and filter arrays, N_0 of every portion, the optimal law's
         gains (see :meth:`Solution.controller`) and the cost decomposition.
+        A stationary (``horizon="infinite"``) problem gives a
+        :class:`~lqgf_opt.closed_form.stationary_solution.StationarySolution`
+        (no time axis, costs per step; see ``docs/theory.md`` §10).
 
     Raises
     ------
     DimensionError
         The forecast's horizon or state dimension differs from the system's.
+    StationaryError
+        A stationary problem without a stabilising solution (not stabilisable,
+        not detectable, or a mode on the unit circle; the message says which).
 
     Examples
     --------
@@ -62,6 +72,11 @@ def solve(system: LQGSystem | Problem, forecast: Forecast | None = None) -> Solu
         system, forecast = system.system, system.forecast
     if forecast is None:
         raise TypeError("solve(system, forecast): forecast is required")
+    if isinstance(system, StationarySystem) or isinstance(forecast, StationaryForecast):
+        if not (isinstance(system, StationarySystem) and isinstance(forecast, StationaryForecast)):
+            raise DimensionError("solve: a stationary (horizon='infinite') system needs a stationary "
+                                 "forecast and vice versa")
+        return solve_stationary(system, forecast)
     forecast.check_against(system.T, system.n)
 
     # The control recursion and both filters run in one batched loop.

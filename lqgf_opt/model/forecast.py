@@ -20,6 +20,7 @@ import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real
 from ..exceptions import DimensionError, ForecastError
+from .stationary import StationaryForecast, is_infinite
 
 __all__ = ["Forecast", "WINDOW_CONVENTIONS"]
 
@@ -132,6 +133,8 @@ class Forecast:
         >>> f.t.tolist(), f.tau.tolist()
         ([3], [1])
         """
+        if is_infinite(horizon):
+            return StationaryForecast.explicit(unforecast, portions, n=n)
         T = check_int(horizon, "horizon", 1)
         Wt = as_sequence(unforecast, "forecast.unforecast", T, None if n is None else (n, n))
         n_ = Wt.shape[1]
@@ -201,6 +204,8 @@ class Forecast:
         convention : {"lookahead", "ratio"}
             ``"lookahead"`` (default): tau in {max(0, t-H+1), ..., t}.
             ``"ratio"``: tau in {max(0, t-H), ..., t}. See ``docs/theory.md``.
+        ``horizon="infinite"`` returns the stationary model
+        (:class:`~lqgf_opt.model.stationary.StationaryForecast`).
 
         Examples
         --------
@@ -208,6 +213,8 @@ class Forecast:
         >>> [(int(a), int(b)) for a, b in zip(f.t, f.tau)]
         [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (3, 2), (3, 3)]
         """
+        if is_infinite(horizon):
+            return StationaryForecast.window(W, H=H, gamma=gamma, alpha=alpha, convention=convention)
         T = check_int(horizon, "horizon", 1)
         H = check_int(H, "forecast.H", 1)
         gamma = check_real(gamma, "forecast.gamma")
@@ -245,7 +252,10 @@ class Forecast:
         """Perfect H-step preview: w_t is revealed whole at tau = max(0, t-H+1).
 
         H = 1 means w_t is known at time t; there is no unforecastable part.
+        ``horizon="infinite"`` gives the stationary model.
         """
+        if is_infinite(horizon):
+            return StationaryForecast.preview(W, H=H)
         T = check_int(horizon, "horizon", 1)
         H = check_int(H, "forecast.H", 1)
         Wfull = cls._total(W, T)
@@ -258,7 +268,9 @@ class Forecast:
 
     @classmethod
     def none(cls, W: Any, *, horizon: int) -> "Forecast":
-        """No forecast: the classical LQG problem, tilde-W_t = W_t."""
+        """No forecast: the classical LQG problem, tilde-W_t = W_t (``horizon="infinite"``: stationary)."""
+        if is_infinite(horizon):
+            return StationaryForecast.none(W)
         T = check_int(horizon, "horizon", 1)
         Wfull = cls._total(W, T)
         n = Wfull.shape[1]

@@ -11,7 +11,9 @@ File layout (JSON shown; TOML uses the same keys)::
     }
 
 Each system entry is one matrix or a list of per-step matrices (T of them for
-A, B, Q, R; T+1 for C, V).  Forecast models: ``window`` (W, H, gamma, alpha,
+A, B, Q, R; T+1 for C, V).  ``"horizon": "infinite"`` is the stationary
+problem: one constant matrix per entry, X optional, no QT, and the same
+forecast models (``explicit`` portions are ``{lag, cov}``).  Forecast models: ``window`` (W, H, gamma, alpha,
 optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
 (unforecast, portions = list of {t, tau, cov}).
 """
@@ -26,6 +28,7 @@ from typing import Any, Mapping
 
 from ..exceptions import ProblemFileError
 from .forecast import Forecast
+from .stationary import INFINITE, StationaryForecast, StationarySystem, is_infinite
 from .system import LQGSystem
 
 __all__ = ["Problem", "load_problem", "parse_problem"]
@@ -53,6 +56,11 @@ class Problem:
     def __post_init__(self) -> None:
         self.forecast.check_against(self.system.T, self.system.n)
 
+    @property
+    def stationary(self) -> bool:
+        """True for an infinite-horizon problem (``"horizon": "infinite"``)."""
+        return isinstance(self.system, StationarySystem)
+
     def with_forecast(self, forecast: Forecast) -> "Problem":
         """The same system with another forecast."""
         return Problem(self.system, forecast, self.name, self.description)
@@ -64,7 +72,7 @@ class Problem:
             out["name"] = self.name
         if self.description:
             out["description"] = self.description
-        out["horizon"] = self.system.T
+        out["horizon"] = INFINITE if self.stationary else self.system.T
         out["system"] = self.system.to_dict()
         out["forecast"] = self.forecast.to_dict()
         return out
@@ -97,6 +105,8 @@ def parse_problem(data: Any) -> Problem:
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
             raise ProblemFileError(f"{key}: expected a string")
+    if is_infinite(top["horizon"]):
+        return _parse_stationary(top)
     sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT"})
     system = LQGSystem.create(
         sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
@@ -126,6 +136,34 @@ def parse_problem(data: Any) -> Problem:
         if not isinstance(fd["portions"], list):
             raise ProblemFileError("forecast.portions: expected a list of {t, tau, cov} tables")
         forecast = Forecast.explicit(fd["unforecast"], fd["portions"], horizon=T, n=system.n)
+    return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
+
+
+def _parse_stationary(top: Mapping[str, Any]) -> Problem:
+    """``"horizon": "infinite"``: constant matrices (X optional, no QT), a stationary forecast."""
+    sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED - {"X"}, {"X"})
+    system = StationarySystem.create(sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"],
+                                     sysd.get("X"), sysd["V"])
+    fd = top["forecast"]
+    if not isinstance(fd, Mapping):
+        raise ProblemFileError("forecast: expected a table/object")
+    model = fd.get("model")
+    if model not in _FORECAST_KEYS:
+        raise ProblemFileError(f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}")
+    req, opt = _FORECAST_KEYS[model]
+    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    if model == "window":
+        forecast = StationaryForecast.window(fd["W"], H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
+                                             convention=fd.get("convention", "lookahead"))
+    elif model == "preview":
+        forecast = StationaryForecast.preview(fd["W"], H=fd["H"])
+    elif model == "none":
+        forecast = StationaryForecast.none(fd["W"])
+    else:
+        if not isinstance(fd["portions"], list):
+            raise ProblemFileError("forecast.portions: expected a list of {lag, cov} tables "
+                                   "(a stationary portion is revealed lag steps ahead)")
+        forecast = StationaryForecast.explicit(fd["unforecast"], fd["portions"], n=system.n)
     return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
 
 

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, ValidationError
+from .stationary import StationarySystem, is_infinite
 
 __all__ = ["LQGSystem"]
 
@@ -78,7 +79,7 @@ class LQGSystem:
         X: Any,
         V: Any,
         *,
-        horizon: int,
+        horizon: int | str,
         QT: Any = None,
     ) -> "LQGSystem":
         """Validate the data and build the system.
@@ -92,14 +93,16 @@ class LQGSystem:
             One matrix, or ``horizon + 1`` matrices.
         X : array_like
             Covariance of the initial state, (n, n), positive semidefinite.
-        horizon : int
-            T >= 1.
+        horizon : int or "infinite"
+            T >= 1, or ``"infinite"`` for the stationary problem (constant
+            matrices, no terminal weight; returns a
+            :class:`~lqgf_opt.model.stationary.StationarySystem`).
         QT : array_like, optional
             Terminal weight; defaults to the last Q.
 
         Returns
         -------
-        LQGSystem
+        LQGSystem or StationarySystem
 
         Raises
         ------
@@ -115,6 +118,10 @@ class LQGSystem:
         >>> sys.A.shape
         (20, 1, 1)
         """
+        if is_infinite(horizon):
+            if QT is not None:
+                raise ValidationError("system.QT: a stationary (infinite-horizon) system has no terminal weight")
+            return StationarySystem.create(A, B, C, Q, R, X, V)
         T = check_int(horizon, "horizon", 1)
         A_ = as_sequence(A, "system.A", T)
         n = A_.shape[1]
@@ -140,6 +147,17 @@ class LQGSystem:
             A=_frozen(A_), B=_frozen(B_), C=_frozen(C_), Q=_frozen(Qfull),
             R=_frozen(R_), X=_frozen(X_), V=_frozen(V_),
         )
+
+    @classmethod
+    def from_statespace(cls, sys: Any, Q: Any, R: Any, X: Any, V: Any, *, horizon: int | str,
+                        QT: Any = None) -> "LQGSystem":
+        """Build a system from a discrete-time python-control ``StateSpace`` (needs the ``control`` extra).
+
+        See :func:`lqgf_opt.interop.control.from_statespace`.
+        """
+        from ..interop.control import from_statespace
+
+        return from_statespace(sys, Q, R, X, V, horizon=horizon, QT=QT)
 
     @property
     def QT(self) -> np.ndarray:

@@ -1,0 +1,325 @@
+"""Stabilising solutions of the stationary Riccati equations, with diagnosed failures.
+
+Control (Eqs. 5-6 at their fixed point)::
+
+    P = Q + A'PA - A'PB (R + B'PB)^{-1} B'PA,     A + BK stable
+
+Filter (Eqs. 9, 11, 17 at their fixed point), with Wp = tilde-W (forecast-aware)
+or W (classical)::
+
+    Sigma_p = A Sigma A' + Wp,   Sigma = Sigma_p - L C Sigma_p,
+    L = Sigma_p C' (C Sigma_p C' + V)^+,          A (I - L C) stable
+
+A stabilising solution exists exactly when (see ``docs/theory.md``, §10):
+
+- control: (A, B) is stabilisable and no mode of A on the unit circle is
+  unweighted by Q;
+- filter: (A, C) is detectable and no mode of A on the unit circle is
+  unexcited by Wp (when V is singular, an exact measurement can remove the
+  second condition; that case is decided on the solution).
+
+The failures raise :class:`~lqgf_opt.exceptions.NotStabilizableError`,
+:class:`~lqgf_opt.exceptions.NotDetectableError` and
+:class:`~lqgf_opt.exceptions.UnitCircleModeError`, naming the mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg as sla
+
+from ..exceptions import NotDetectableError, NotStabilizableError, SolverError, UnitCircleModeError
+from .kalman import INNOVATION_RTOL, _update_singular
+
+__all__ = ["UNIT_CIRCLE_TOL", "RANK_RTOL", "unreachable_modes", "control_dare", "filter_dare",
+           "FilterDARE"]
+
+#: A mode with | |lambda| - 1 | <= UNIT_CIRCLE_TOL is on the unit circle.  Eigenvalues of
+#: a Jordan block are only computed to about sqrt(eps), so the tolerance is well above it.
+UNIT_CIRCLE_TOL = 1e-6
+
+#: Singular values below RANK_RTOL times the scale are zero in the reachability tests.
+RANK_RTOL = 1e-9
+
+#: Relative residual above which a DARE solution is refined, and above which it is refused.
+RESIDUAL_REFINE = 1e-10
+RESIDUAL_REFUSE = 1e-6
+
+#: Fixed-point iterations of the filter recursion on the singular-V path.
+MAX_ITERATIONS = 20000
+
+
+def unreachable_modes(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Eigenvalues of A on the part of the state that (A, B) cannot reach.
+
+    The reachable subspace is built by the staircase (orthonormal Krylov)
+    algorithm with SVD rank decisions; A restricted to its orthogonal
+    complement (the quotient, a block of the Kalman decomposition) carries
+    the unreachable modes.  Eigenvalues are computed from that block, so
+    Jordan structure does not spoil the test as a rank test at a computed
+    eigenvalue would.
+
+    Examples
+    --------
+    >>> unreachable_modes(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]])).tolist()
+    [0.5]
+    """
+    n = A.shape[0]
+    a_scale = max(float(np.linalg.norm(A, 2)), np.finfo(float).tiny)
+    b_scale = float(np.linalg.norm(B, 2)) if B.size else 0.0
+    if b_scale == 0.0:
+        return np.linalg.eigvals(A)
+    basis = np.zeros((n, 0))
+    block, scale = B / b_scale, 1.0
+    for _ in range(n):
+        if basis.shape[1]:
+            block = block - basis @ (basis.T @ block)
+            block = block - basis @ (basis.T @ block)  # twice: orthogonal to round-off
+        if block.size == 0:
+            break
+        U, s, _ = np.linalg.svd(block, full_matrices=False)
+        r = int(np.sum(s > RANK_RTOL * scale))
+        if r == 0:
+            break
+        basis = np.hstack([basis, U[:, :r]])
+        if basis.shape[1] >= n:
+            return np.zeros(0, dtype=complex)
+        block, scale = A @ U[:, :r], a_scale
+    comp = sla.null_space(basis.T) if basis.shape[1] else np.eye(n)
+    return np.linalg.eigvals(comp.T @ A @ comp)
+
+
+def _fmt(lam: complex) -> str:
+    lam = complex(lam)
+    if abs(lam.imag) <= 1e-12 * max(1.0, abs(lam)):
+        return f"{lam.real:.6g}"
+    return f"{lam.real:.6g}{lam.imag:+.6g}j"
+
+
+def _modes(lams) -> str:
+    return ", ".join(f"lambda = {_fmt(x)} (|lambda| = {abs(x):.6g})" for x in lams)
+
+
+def _unit(lams) -> list:
+    return [x for x in lams if abs(abs(x) - 1.0) <= UNIT_CIRCLE_TOL]
+
+
+def _radius(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
+def _control_residual(A, B, Q, R, P) -> float:
+    S = R + B.T @ P @ B
+    G = np.linalg.solve(S, B.T @ P @ A)
+    res = Q + A.T @ P @ A - A.T @ P @ B @ G - P
+    scale = np.linalg.norm(Q) + np.linalg.norm(A.T @ P @ A) + np.linalg.norm(P) + np.finfo(float).tiny
+    return float(np.linalg.norm(res) / scale)
+
+
+def control_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The stabilising solution P of the control DARE.
+
+    Parameters
+    ----------
+    A : (n, n)
+    B : (n, m)
+    Q : (n, n) PSD
+    R : (m, m) positive definite
+
+    Returns
+    -------
+    P : (n, n), symmetric PSD
+
+    Raises
+    ------
+    NotStabilizableError
+        A mode with |lambda| >= 1 that B does not reach.
+    UnitCircleModeError
+        A mode on the unit circle that Q does not weight.
+    SolverError
+        The solver failed although the conditions hold (it names the residual).
+
+    Examples
+    --------
+    >>> round(float(control_dare(np.eye(1), np.eye(1), np.eye(1), np.eye(1))[0, 0]), 6)
+    1.618034
+    """
+    bad = [x for x in unreachable_modes(A, B) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
+    if bad:
+        raise NotStabilizableError(
+            f"control: (A, B) is not stabilisable: the mode {_modes(bad)} of A is not reachable from "
+            "B, so no input keeps it bounded and the stationary cost is infinite (a finite horizon "
+            "is the only option for this system)")
+    unseen = _unit(unreachable_modes(A.T, Q))
+    if unseen:
+        raise UnitCircleModeError(
+            f"control Riccati equation: the mode {_modes(unseen)} of A is on the unit circle and Q "
+            "does not weight it, so it has no stabilising solution: the optimal controller leaves "
+            "that mode uncontrolled (a random walk) and no stationary gain both stabilises the loop "
+            "and is optimal; weight the mode in Q")
+    try:
+        P = sla.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"control Riccati equation: the solver failed ({exc})") from None
+    P = 0.5 * (P + P.T)
+    res = _control_residual(A, B, Q, R, P)
+    for _ in range(4):  # Newton (Hewer) steps: quadratic convergence from a stabilising gain
+        if res <= RESIDUAL_REFINE:
+            break
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        Acl = A + B @ K
+        Pn = sla.solve_discrete_lyapunov(Acl.T, Q + K.T @ R @ K)
+        Pn = 0.5 * (Pn + Pn.T)
+        rn = _control_residual(A, B, Q, R, Pn)
+        if not rn < res:
+            break
+        P, res = Pn, rn
+    if res > RESIDUAL_REFUSE or not np.all(np.isfinite(P)):
+        raise SolverError(f"control Riccati equation: the solution has relative residual {res:.3g}")
+    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    rho = _radius(A + B @ K)
+    if rho >= 1.0:
+        raise SolverError(f"control Riccati equation: the solution does not stabilise "
+                          f"(spectral radius of A + BK is {rho:.6g})")
+    return P
+
+
+@dataclass(frozen=True)
+class FilterDARE:
+    """Stationary filter: Sigma_p = Sigma_{t|t-1}, Sigma = Sigma_t, gain L, radius of A(I - LC)."""
+
+    Sigma_pred: np.ndarray
+    Sigma: np.ndarray
+    L: np.ndarray
+    radius: float
+
+
+def _update(Sp: np.ndarray, C: np.ndarray, V: np.ndarray):
+    """Measurement update with the pseudo-inverse (kalman.py's singular path)."""
+    CSp = C @ Sp
+    Sy = CSp @ C.T + V
+    scale = np.trace(Sp) * np.sum(C * C) + np.abs(V).sum()
+    return _update_singular(Sp, C, V, INNOVATION_RTOL * scale)
+
+
+def _gain(A, C, V, Sp):
+    """Update and gain; on the null space of the innovation covariance, trust the exact outputs.
+
+    There the innovation is zero almost surely, so any gain gives the same
+    Sigma; the one chosen, pinv(N'C) N', puts x-hat on the exactly measured
+    manifold, which keeps A(I - LC) stable when the pseudo-inverse gain does
+    not (e.g. C = I, V = 0, tilde-W = 0).
+    """
+    n = A.shape[0]
+    L, St = _update(Sp, C, V)
+    Sy = C @ Sp @ C.T + V
+    s, U = np.linalg.eigh(0.5 * (Sy + Sy.T))
+    scale = np.trace(Sp) * np.sum(C * C) + np.abs(V).sum()
+    null = s <= max(INNOVATION_RTOL * scale, INNOVATION_RTOL * (s[-1] if s.size else 0.0))
+    rho = _radius(A @ (np.eye(n) - L @ C))
+    if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
+        N = U[:, null]
+        Lc = L + np.linalg.pinv(N.T @ C) @ N.T
+        rc = _radius(A @ (np.eye(n) - Lc @ C))
+        if rc < rho:
+            L, rho = Lc, rc
+    return L, 0.5 * (St + St.T), rho
+
+
+def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, name: str) -> FilterDARE:
+    """The stabilising stationary filter for process noise W (tilde-W or the total W).
+
+    Parameters
+    ----------
+    A : (n, n)
+    C : (k, n)
+    W : (n, n) PSD
+    V : (k, k) PSD, may be singular
+    name : str
+        The filter's name in messages.
+
+    Returns
+    -------
+    FilterDARE
+
+    Raises
+    ------
+    NotDetectableError
+        A mode with |lambda| >= 1 that C does not see.
+    UnitCircleModeError
+        A mode on the unit circle that W does not excite (and no exact output fixes).
+    SolverError
+        The solver failed although the conditions hold.
+    """
+    n = A.shape[0]
+    unseen = [x for x in unreachable_modes(A.T, C.T) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
+    if unseen:
+        raise NotDetectableError(
+            f"{name}: (A, C) is not detectable: the mode {_modes(unseen)} of A is seen by no output, "
+            "so its estimation error is never corrected and grows without bound (or never decays)")
+    quiet = _unit(unreachable_modes(A, W))
+    vmin = float(np.linalg.eigvalsh(V)[0]) if V.size else 0.0
+    v_regular = vmin > np.sqrt(INNOVATION_RTOL) * max(float(np.abs(V).sum()), np.finfo(float).tiny)
+
+    def unit_error() -> UnitCircleModeError:
+        return UnitCircleModeError(
+            f"{name}: the filter Riccati equation has no stabilising solution: the mode "
+            f"{_modes(quiet)} of A is on the unit circle and its process noise does not excite it, "
+            "so the finite-horizon Sigma_t decays to 0 only like 1/t and no constant gain is "
+            "optimal; give the unforecast disturbance a component along that mode (e.g. gamma < 1)")
+
+    if v_regular and quiet:
+        raise unit_error()
+    Sp = None
+    if v_regular:
+        try:
+            Sp = sla.solve_discrete_are(A.T, C.T, W, V)
+        except (np.linalg.LinAlgError, ValueError):
+            Sp = None
+        if Sp is not None and not np.all(np.isfinite(Sp)):
+            Sp = None
+    if Sp is None:
+        Sp = _iterate(A, C, W, V, name, quiet)
+    Sp = 0.5 * (Sp + Sp.T)
+    L, St, rho = _gain(A, C, V, Sp)
+    # one fixed-point pass: a stable closed loop contracts the residual
+    Sp2 = A @ St @ A.T + W
+    Sp2 = 0.5 * (Sp2 + Sp2.T)
+    res = float(np.linalg.norm(Sp2 - Sp) / (np.linalg.norm(Sp) + np.linalg.norm(W) + np.finfo(float).tiny))
+    if res > RESIDUAL_REFUSE:
+        raise SolverError(f"{name}: the stationary covariance has relative residual {res:.3g}")
+    if rho >= 1.0 - UNIT_CIRCLE_TOL:
+        if quiet:
+            raise unit_error()
+        raise SolverError(f"{name}: the stationary gain does not stabilise the error "
+                          f"(spectral radius of A(I - LC) is {rho:.6g})")
+    return FilterDARE(Sigma_pred=Sp, Sigma=St, L=L, radius=rho)
+
+
+def _iterate(A, C, W, V, name, quiet) -> np.ndarray:
+    """Run the filter recursion to its fixed point (the singular-V path).
+
+    From a positive definite start the recursion converges to the strong
+    solution (the stabilising one when it exists); convergence is geometric
+    with ratio rho(A(I - LC))^2.
+    """
+    n = A.shape[0]
+    Sp = np.eye(n) * max(1.0, float(np.trace(W)), float(np.abs(A).max()))
+    for _ in range(MAX_ITERATIONS):
+        _, St = _update(Sp, C, V)
+        nxt = A @ St @ A.T + W
+        nxt = 0.5 * (nxt + nxt.T)
+        if not np.all(np.isfinite(nxt)):
+            break
+        if np.linalg.norm(nxt - Sp) <= 1e-14 * (np.linalg.norm(nxt) + np.linalg.norm(W)) + 1e-300:
+            return nxt
+        Sp = nxt
+    if quiet:
+        raise UnitCircleModeError(
+            f"{name}: the filter Riccati equation has no stabilising solution: the mode "
+            f"{_modes(quiet)} of A is on the unit circle and its process noise does not excite it "
+            "(the recursion converges only like 1/t)")
+    raise SolverError(f"{name}: the stationary filter recursion did not converge in "
+                      f"{MAX_ITERATIONS} steps")
