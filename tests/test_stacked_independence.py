@@ -26,7 +26,7 @@ STACKED = PKG / "stacked"
 
 #: package-internal modules the program may use (besides its own)
 ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.problem", "lqgf_opt.exceptions",
-           "lqgf_opt.model._validate"}
+           "lqgf_opt.model._validate", "lqgf_opt.model.stationary", "lqgf_opt.model.statespace"}
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",

@@ -5,6 +5,7 @@ from __future__ import annotations
 from ..simulation.evaluation import evaluate_policies
 from ..simulation.policies import BUILTIN_POLICIES, default_policy_names
 from ..closed_form.solver import solve
+from . import stationary
 from ._common import add_problem_argument, print_json, read_problem
 
 
@@ -24,6 +25,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     problem = read_problem(args.file)
+    if problem.stationary:
+        return stationary.run_evaluate(args, problem)
     sol = solve(problem)
     names = args.policy if args.policy else default_policy_names(sol.forecast)
     costs = evaluate_policies(sol, names)

@@ -8,6 +8,7 @@ from ..simulation.evaluation import exact_cost
 from ..simulation.montecarlo import simulate
 from ..simulation.policies import BUILTIN_POLICIES
 from ..closed_form.solver import solve
+from . import stationary
 from ._common import add_problem_argument, print_json, read_problem
 
 
@@ -34,11 +35,14 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: policy, samples, seed, mean, stderr, ci95, per_step, ...")
+    stationary.add_simulate_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     problem = read_problem(args.file)
+    if problem.stationary:
+        return stationary.run_simulate(args, problem)
     sol = solve(problem)
     res = simulate(
         sol, args.policy, samples=args.samples, seed=args.seed, chunk=args.chunk,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..closed_form.solver import solve
+from . import stationary
 from ._common import add_problem_argument, print_json, read_problem
 
 
@@ -19,6 +20,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     problem = read_problem(args.file)
+    if problem.stationary:
+        return stationary.run_solve(args, problem)
     sol = solve(problem)
     if args.json:
         print_json(sol.to_json())

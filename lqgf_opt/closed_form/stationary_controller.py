@@ -17,13 +17,50 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
-from ..exceptions import ForecastError
+from ..exceptions import ForecastError, ValidationError
 from .controller import BatchedPolicy
 
 if TYPE_CHECKING:
     from .stationary_solution import StationarySolution
 
-__all__ = ["StationaryController"]
+__all__ = ["StationaryController", "policy_gains", "STATIONARY_POLICIES"]
+
+#: Policies a stationary solution runs (``truncated-h`` for any h >= 1).
+STATIONARY_POLICIES = ("optimal", "classical", "filter-only", "truncated-h")
+
+
+def policy_gains(solution: "StationarySolution", policy: str):
+    """(name, L, G, predict) of a stationary policy; G has shape (D, m, n), D = max(max lag + 1, 1).
+
+    Raises
+    ------
+    ValidationError
+        Unknown name, or truncated-h with h < 1.
+    """
+    s, fc = solution.system, solution.forecast
+    D = max(fc.max_lag + 1, 1)
+    G = np.zeros((D, s.m, s.n))
+    G[: solution.ff_gain.shape[0]] = solution.ff_gain
+    if not isinstance(policy, str):
+        raise ValidationError(f"policy: expected a name, found {type(policy).__name__}")
+    name = policy.strip().lower()
+    if name == "optimal":
+        return name, solution.L, G, True
+    if name == "classical":
+        return name, solution.L_classical, np.zeros_like(G), False
+    if name == "filter-only":
+        return name, solution.L, np.zeros_like(G), True
+    if name.startswith("truncated-"):
+        try:
+            h = int(name.split("-", 1)[1])
+        except ValueError:
+            h = 0
+        if h < 1:
+            raise ValidationError(f"policy {policy!r}: truncated-h needs an integer h >= 1")
+        G[h:] = 0.0
+        return f"truncated-{h}", solution.L, G, True
+    raise ValidationError(f"policy {policy!r}: a stationary solution runs one of "
+                          f"{', '.join(STATIONARY_POLICIES)}")
 
 
 class StationaryController(BatchedPolicy):
@@ -32,6 +69,17 @@ class StationaryController(BatchedPolicy):
     Parameters
     ----------
     solution : StationarySolution
+    policy : str, default "optimal"
+        ``"optimal"`` (the law above); ``"classical"`` (the filter of the full
+        W, no hat-w in the predictor, no feedforward: the forecast ignored);
+        ``"filter-only"`` (the forecast-aware filter, no feedforward);
+        ``"truncated-h"`` (the optimal law with G_j = 0 for j >= h: only
+        h steps of the forecast used, h >= 1).
+
+    Raises
+    ------
+    ValidationError
+        An unknown policy name.
 
     Examples
     --------
@@ -45,18 +93,17 @@ class StationaryController(BatchedPolicy):
     2
     """
 
-    def __init__(self, solution: "StationarySolution") -> None:
+    def __init__(self, solution: "StationarySolution", policy: str = "optimal") -> None:
         self.solution = solution
         s = solution.system
         self._n, self._m, self._k = s.n, s.m, s.k
         fc = solution.forecast
         self._D = max(fc.max_lag + 1, 1)
         self._lags = {int(lag): bool(not np.any(c != 0)) for lag, c in zip(fc.lags, fc.cov)}
-        G = np.zeros((self._D, self._m, self._n))
-        G[: solution.ff_gain.shape[0]] = solution.ff_gain
-        self._GT = np.ascontiguousarray(np.swapaxes(G, 1, 2))      # (D, n, m)
+        self.name, self.L, self.G, self.predict = policy_gains(solution, policy)
+        self._GT_flat = np.ascontiguousarray(np.swapaxes(self.G, 1, 2)).reshape(-1, self._m)  # (D n, m)
         self._AT, self._BT, self._CT = s.A.T.copy(), s.B.T.copy(), s.C.T.copy()
-        self._LT, self._KT = solution.L.T.copy(), solution.K.T.copy()
+        self._LT, self._KT = self.L.T.copy(), solution.K.T.copy()
         self.reset()
 
     @property
@@ -151,9 +198,11 @@ class StationaryController(BatchedPolicy):
         xhat = self._xpred + (y - self._xpred @ self._CT) @ self._LT
         order = (t + np.arange(self._D)) % self._D
         known = self._buf[..., order, :]                           # hat-w_{t+j|t}, j = 0..D-1
-        u = xhat @ self._KT - np.einsum("...jn,jnm->...m", known, self._GT)
+        u = xhat @ self._KT - known.reshape(known.shape[:-2] + (-1,)) @ self._GT_flat
         slot = t % self._D
-        self._xpred = xhat @ self._AT + u @ self._BT + self._buf[..., slot, :]
+        self._xpred = xhat @ self._AT + u @ self._BT
+        if self.predict:
+            self._xpred = self._xpred + self._buf[..., slot, :]
         self._buf[..., slot, :] = 0.0
         self._xhat = xhat
         self._t = t + 1

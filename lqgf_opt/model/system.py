@@ -151,11 +151,20 @@ class LQGSystem:
     @classmethod
     def from_statespace(cls, sys: Any, Q: Any, R: Any, X: Any, V: Any, *, horizon: int | str,
                         QT: Any = None) -> "LQGSystem":
-        """Build a system from a discrete-time python-control ``StateSpace`` (needs the ``control`` extra).
+        """Build a system from a discrete-time python-control ``StateSpace``.
 
-        See :func:`lqgf_opt.interop.control.from_statespace`.
+        Every input of ``sys`` is a control input; D must be zero; a
+        continuous-time system is refused.  See
+        :func:`lqgf_opt.model.statespace.from_statespace`.
+
+        Examples
+        --------
+        >>> import control                                                     # doctest: +SKIP
+        >>> plant = control.ss([[1.0]], [[1.0]], [[1.0]], [[0.0]], dt=True)    # doctest: +SKIP
+        >>> LQGSystem.from_statespace(plant, 1, 1, 1, 1, horizon=20).T         # doctest: +SKIP
+        20
         """
-        from ..interop.control import from_statespace
+        from .statespace import from_statespace
 
         return from_statespace(sys, Q, R, X, V, horizon=horizon, QT=QT)
 

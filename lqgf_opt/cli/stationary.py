@@ -1,0 +1,139 @@
+"""The stationary (``"horizon": "infinite"``) branch of ``lqgf solve``, ``evaluate`` and ``simulate``.
+
+The subcommand modules hand a stationary problem to these functions; every
+cost printed here is an average per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..closed_form.solver import solve
+from ..exceptions import ValidationError
+from ._common import print_json
+
+
+def _title(problem, source: str) -> str:
+    return problem.name or source or "problem"
+
+
+# ---------------------------------------------------------------------- solve
+def run_solve(args, problem) -> int:
+    sol = solve(problem)
+    if args.json:
+        print_json(sol.to_json())
+        return 0
+    print(solve_summary(problem, sol, args.file))
+    return 0
+
+
+def solve_summary(problem, sol, source: str = "") -> str:
+    s, fc, c = sol.system, sol.forecast, sol.cost
+    lines = [f"lqgf solve: {_title(problem, source)}",
+             f"  horizon infinite (stationary), n={s.n}, m={s.m}, k={s.k}"]
+    params = ", ".join(f"{k}={v}" for k, v in fc.params.items() if k != "W")
+    lags = fc.lags.tolist()
+    lines.append(f"  forecast: {fc.model}{' (' + params + ')' if params else ''}, lags {lags}")
+    lines.append("")
+    lines.append("  cost per step")
+    rows = [("per-step J* total", c.total), ("J_lqr", c.lqr), ("J_est", c.est),
+            ("forecast part of J_lqr", c.forecast), ("classical (no forecast)", c.classical),
+            ("value of forecast", c.value), ("  from feedforward", c.value_control),
+            ("  from the filter", c.value_filter)]
+    for name, val in rows:
+        lines.append(f"    {name:<26s}{val:>16.8g}")
+    if c.classical > 0:
+        lines.append(f"    {'saving vs classical':<26s}{100.0 * c.value / c.classical:>15.3f}%")
+    lines.append("")
+    lines.append(f"  spectral radius of A + BK {sol.control_radius:.6g}, of A(I - LC) {sol.filter_radius:.6g}")
+    with np.printoptions(precision=5, suppress=True, linewidth=100):
+        lines.append("  P =")
+        lines.extend("    " + row for row in str(sol.P).splitlines())
+        lines.append("  K =")
+        lines.extend("    " + row for row in str(sol.K).splitlines())
+    if fc.K:
+        lines.append("")
+        lines.append("  lag   Tr((P - N_0) hat-W)")
+        for lag, sv in zip(lags, sol.savings):
+            lines.append(f"    {lag:<5d} {sv:.6g}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- evaluate
+def run_evaluate(args, problem) -> int:
+    from ..simulation.stationary import default_stationary_policies, exact_per_step
+
+    sol = solve(problem)
+    names = args.policy if args.policy else default_stationary_policies(sol)
+    costs = {}
+    for name in names:
+        res = exact_per_step(sol, name)
+        costs[res.policy] = res
+    if args.json:
+        print_json({name: c.per_step for name, c in costs.items()})
+        return 0
+    opt = sol.cost.per_step
+    lines = [f"lqgf evaluate: {_title(problem, args.file)}  (exact per-step cost, stationary; "
+             f"J* per step = {opt:.10g})",
+             f"  {'policy':<16s}{'per step':>18s}{'- J*':>16s}{'vs J*':>10s}"]
+    for name, c in costs.items():
+        rel = 100.0 * (c.per_step - opt) / opt if opt else float("nan")
+        lines.append(f"  {name:<16s}{c.per_step:>18.10g}{c.per_step - opt:>16.6g}{rel:>9.3f}%")
+    lines.append("  (stationary covariance of the closed loop from its discrete Lyapunov equation)")
+    print("\n".join(lines))
+    return 0
+
+
+# ---------------------------------------------------------------------- simulate
+def add_simulate_arguments(p) -> None:
+    """Options of ``lqgf simulate`` that only a stationary problem uses."""
+    g = p.add_argument_group("stationary problems (\"horizon\": \"infinite\"): --samples is the "
+                             "number of measured steps per replica")
+    g.add_argument("--burn-in", type=int, default=None, metavar="B",
+                   help="steps discarded per replica (default: until rho(closed loop)^(2B) <= 1e-8)")
+    g.add_argument("--batches", type=int, default=20, metavar="NB",
+                   help="batches per replica for the batch-means standard error (default 20)")
+    g.add_argument("--replicas", type=int, default=32, metavar="R",
+                   help="independent loops simulated together (default 32)")
+
+
+def run_simulate(args, problem) -> int:
+    from ..simulation.stationary import exact_per_step, simulate_stationary
+
+    if getattr(args, "record", 0):
+        raise ValidationError("--record: a stationary simulation records no trajectories")
+    sol = solve(problem)
+    steps = args.samples
+    replicas = getattr(args, "replicas", 32)
+    if isinstance(steps, int) and isinstance(replicas, int) and steps * replicas > 10**9:
+        raise ValidationError(f"--samples {steps} x --replicas {replicas}: more than 10^9 simulated "
+                              "steps; the largest that fits in a reasonable time is 10^9 in total")
+    res = simulate_stationary(sol, args.policy, steps=steps, burn_in=getattr(args, "burn_in", None),
+                              batches=getattr(args, "batches", 20), replicas=replicas, seed=args.seed,
+                              progress=False if args.no_progress else None)
+    exact = exact_per_step(sol, res.policy).per_step
+    if args.json:
+        out = res.to_json()
+        out["problem"] = problem.name or args.file
+        out["horizon"] = "infinite"
+        out["exact"] = exact
+        z = res.z_score(exact)
+        out["z"] = z if math.isfinite(z) else None
+        out["optimal"] = sol.cost.per_step
+        print_json(out)
+        return 0
+    lines = [f"lqgf simulate: {_title(problem, args.file)}  (stationary, policy {res.policy}, seed {res.seed})",
+             f"  {res.replicas} replicas x {res.steps} measured steps after a burn-in of {res.burn_in} steps",
+             f"  standard error by batch means: {res.batches} batches of {res.batch_length} steps per "
+             f"replica (lag-1 correlation of batch means {res.batch_lag1:+.3f})"]
+    rows = [("per-step cost", f"{res.mean:.8g}"), ("standard error", f"{res.stderr:.4g}"),
+            ("95% CI", f"[{res.ci95[0]:.8g}, {res.ci95[1]:.8g}]"),
+            ("exact per-step cost", f"{exact:.8g}  (mean - exact = {res.z_score(exact):+.2f} SE)"),
+            ("J* per step", f"{sol.cost.per_step:.8g}")]
+    for name, val in rows:
+        lines.append(f"  {name:<22s}{val}")
+    lines.append(f"  {res.elapsed_s:.2f} s")
+    print("\n".join(lines))
+    return 0
