@@ -99,7 +99,9 @@ def _fmt(lam: complex) -> str:
 
 
 def _modes(lams) -> str:
-    return ", ".join(f"lambda = {_fmt(x)} (|lambda| = {abs(x):.6g})" for x in lams)
+    """'the mode ... of A is' or 'the modes ... of A are'."""
+    body = ", ".join(f"lambda = {_fmt(x)} (|lambda| = {abs(x):.6g})" for x in lams)
+    return f"the mode {body} of A is" if len(lams) == 1 else f"the modes {body} of A are"
 
 
 def _unit(lams) -> list:
@@ -149,14 +151,14 @@ def control_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> 
     bad = [x for x in unreachable_modes(A, B) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
     if bad:
         raise NotStabilizableError(
-            f"control: (A, B) is not stabilisable: the mode {_modes(bad)} of A is not reachable from "
+            f"control: (A, B) is not stabilisable: {_modes(bad)} not reachable from "
             "B, so no input keeps it bounded and the stationary cost is infinite (a finite horizon "
             "is the only option for this system)")
     unseen = _unit(unreachable_modes(A.T, Q))
     if unseen:
         raise UnitCircleModeError(
-            f"control Riccati equation: the mode {_modes(unseen)} of A is on the unit circle and Q "
-            "does not weight it, so it has no stabilising solution: the optimal controller leaves "
+            f"control Riccati equation: {_modes(unseen)} on the unit circle and Q "
+            "does not weight it, so the equation has no stabilising solution: the optimal controller leaves "
             "that mode uncontrolled (a random walk) and no stationary gain both stabilises the loop "
             "and is optimal; weight the mode in Q")
     try:
@@ -196,15 +198,25 @@ class FilterDARE:
     radius: float
 
 
-def _update(Sp: np.ndarray, C: np.ndarray, V: np.ndarray):
-    """Measurement update with the pseudo-inverse (kalman.py's singular path)."""
-    CSp = C @ Sp
-    Sy = CSp @ C.T + V
-    scale = np.trace(Sp) * np.sum(C * C) + np.abs(V).sum()
-    return _update_singular(Sp, C, V, INNOVATION_RTOL * scale)
+def _update(Sp: np.ndarray, C: np.ndarray, V: np.ndarray, floor: float = 0.0):
+    """Measurement update with the pseudo-inverse (kalman.py's singular path).
+
+    ``floor`` is an absolute round-off level of the innovation covariance:
+    eigenvalues below it carry no information.
+    """
+    scale = abs(np.trace(Sp)) * np.sum(C * C) + np.abs(V).sum()
+    return _update_singular(Sp, C, V, max(INNOVATION_RTOL * scale, floor))
 
 
-def _gain(A, C, V, Sp):
+def _clean(S: np.ndarray, floor: float) -> np.ndarray:
+    """Symmetric PSD part of S with eigenvalues at or below ``floor`` set to zero."""
+    lam, U = np.linalg.eigh(0.5 * (S + S.T))
+    keep = lam > floor
+    out = (U[:, keep] * lam[keep]) @ U[:, keep].T
+    return 0.5 * (out + out.T)
+
+
+def _gain(A, C, V, Sp, floor: float = 0.0):
     """Update and gain; on the null space of the innovation covariance, trust the exact outputs.
 
     There the innovation is zero almost surely, so any gain gives the same
@@ -213,11 +225,11 @@ def _gain(A, C, V, Sp):
     not (e.g. C = I, V = 0, tilde-W = 0).
     """
     n = A.shape[0]
-    L, St = _update(Sp, C, V)
+    L, St = _update(Sp, C, V, floor)
     Sy = C @ Sp @ C.T + V
     s, U = np.linalg.eigh(0.5 * (Sy + Sy.T))
-    scale = np.trace(Sp) * np.sum(C * C) + np.abs(V).sum()
-    null = s <= max(INNOVATION_RTOL * scale, INNOVATION_RTOL * (s[-1] if s.size else 0.0))
+    scale = abs(np.trace(Sp)) * np.sum(C * C) + np.abs(V).sum()
+    null = s <= max(INNOVATION_RTOL * scale, INNOVATION_RTOL * (s[-1] if s.size else 0.0), floor)
     rho = _radius(A @ (np.eye(n) - L @ C))
     if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
         N = U[:, null]
@@ -228,7 +240,8 @@ def _gain(A, C, V, Sp):
     return L, 0.5 * (St + St.T), rho
 
 
-def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, name: str) -> FilterDARE:
+def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, name: str,
+                noise: str = "W") -> FilterDARE:
     """The stabilising stationary filter for process noise W (tilde-W or the total W).
 
     Parameters
@@ -239,6 +252,8 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
     V : (k, k) PSD, may be singular
     name : str
         The filter's name in messages.
+    noise : str
+        How messages call W (e.g. "tilde-W (the unforecast disturbance)").
 
     Returns
     -------
@@ -257,7 +272,7 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
     unseen = [x for x in unreachable_modes(A.T, C.T) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
     if unseen:
         raise NotDetectableError(
-            f"{name}: (A, C) is not detectable: the mode {_modes(unseen)} of A is seen by no output, "
+            f"{name}: (A, C) is not detectable: {_modes(unseen)} seen by no output, "
             "so its estimation error is never corrected and grows without bound (or never decays)")
     quiet = _unit(unreachable_modes(A, W))
     vmin = float(np.linalg.eigvalsh(V)[0]) if V.size else 0.0
@@ -265,10 +280,10 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
 
     def unit_error() -> UnitCircleModeError:
         return UnitCircleModeError(
-            f"{name}: the filter Riccati equation has no stabilising solution: the mode "
-            f"{_modes(quiet)} of A is on the unit circle and its process noise does not excite it, "
-            "so the finite-horizon Sigma_t decays to 0 only like 1/t and no constant gain is "
-            "optimal; give the unforecast disturbance a component along that mode (e.g. gamma < 1)")
+            f"{name}: the filter Riccati equation has no stabilising solution: {_modes(quiet)} "
+            f"on the unit circle and {noise} does not excite it, so the finite-horizon Sigma_t "
+            "decays to 0 only like 1/t and no constant gain is optimal; give the disturbance that "
+            "the filter does not know a component along that mode (e.g. gamma < 1)")
 
     if v_regular and quiet:
         raise unit_error()
@@ -280,10 +295,14 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
             Sp = None
         if Sp is not None and not np.all(np.isfinite(Sp)):
             Sp = None
+    # absolute round-off levels of Sigma and of the innovation covariance (W = 0 has none of its own)
+    s0 = float(np.trace(W)) if np.trace(W) > 0 else 1.0
+    floor_s = 1e-13 * s0
+    floor_y = 1e-13 * (s0 * float(np.sum(C * C)) + float(np.abs(V).sum()))
     if Sp is None:
-        Sp = _iterate(A, C, W, V, name, quiet)
+        Sp = _iterate(A, C, W, V, name, quiet, noise, s0, floor_s, floor_y)
     Sp = 0.5 * (Sp + Sp.T)
-    L, St, rho = _gain(A, C, V, Sp)
+    L, St, rho = _gain(A, C, V, Sp, 0.0 if v_regular else floor_y)
     # one fixed-point pass: a stable closed loop contracts the residual
     Sp2 = A @ St @ A.T + W
     Sp2 = 0.5 * (Sp2 + Sp2.T)
@@ -298,18 +317,20 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
     return FilterDARE(Sigma_pred=Sp, Sigma=St, L=L, radius=rho)
 
 
-def _iterate(A, C, W, V, name, quiet) -> np.ndarray:
+def _iterate(A, C, W, V, name, quiet, noise, s0, floor_s, floor_y) -> np.ndarray:
     """Run the filter recursion to its fixed point (the singular-V path).
 
     From a positive definite start the recursion converges to the strong
     solution (the stabilising one when it exists); convergence is geometric
-    with ratio rho(A(I - LC))^2.
+    with ratio rho(A(I - LC))^2.  Eigenvalues of Sigma_t below ``floor_s``
+    are round-off (an exactly measured direction) and are set to zero, so
+    that an unstable A cannot amplify them.
     """
     n = A.shape[0]
-    Sp = np.eye(n) * max(1.0, float(np.trace(W)), float(np.abs(A).max()))
+    Sp = np.eye(n) * s0
     for _ in range(MAX_ITERATIONS):
-        _, St = _update(Sp, C, V)
-        nxt = A @ St @ A.T + W
+        _, St = _update(Sp, C, V, floor_y)
+        nxt = A @ _clean(St, floor_s) @ A.T + W
         nxt = 0.5 * (nxt + nxt.T)
         if not np.all(np.isfinite(nxt)):
             break
@@ -318,8 +339,8 @@ def _iterate(A, C, W, V, name, quiet) -> np.ndarray:
         Sp = nxt
     if quiet:
         raise UnitCircleModeError(
-            f"{name}: the filter Riccati equation has no stabilising solution: the mode "
-            f"{_modes(quiet)} of A is on the unit circle and its process noise does not excite it "
-            "(the recursion converges only like 1/t)")
+            f"{name}: the filter Riccati equation has no stabilising solution: {_modes(quiet)} "
+            f"on the unit circle and {noise} does not excite it (the recursion converges only "
+            "like 1/t)")
     raise SolverError(f"{name}: the stationary filter recursion did not converge in "
                       f"{MAX_ITERATIONS} steps")

@@ -66,8 +66,9 @@ def solve_stationary(system: StationarySystem, forecast: StationaryForecast) -> 
     Lam = B @ F
     Lam = 0.5 * (Lam + Lam.T)
     Wt, Wtot = forecast.unforecast, forecast.total
-    filt = filter_dare(A, C, Wt, V, name="forecast-aware Kalman filter")
-    filt_cl = filter_dare(A, C, Wtot, V, name="classical Kalman filter")
+    filt = filter_dare(A, C, Wt, V, name="forecast-aware Kalman filter",
+                       noise="tilde-W (the part of w_t never forecast)")
+    filt_cl = filter_dare(A, C, Wtot, V, name="classical Kalman filter", noise="W")
 
     depth = forecast.max_lag + 1
     M = np.empty((depth, n, n))

@@ -1,0 +1,1 @@
+"""Interoperability with other control toolkits (optional dependencies, imported lazily)."""
