@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real
+from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real, describe
 from ..exceptions import DimensionError, ForecastError
 
 __all__ = ["Forecast", "WINDOW_CONVENTIONS"]
@@ -149,6 +149,9 @@ class Forecast:
                 if missing:
                     raise ForecastError(f"{name}: missing key(s) {sorted(missing)}")
                 tj, tauj, cj = p["t"], p["tau"], p["cov"]
+            elif isinstance(p, (str, bytes)) or not isinstance(p, (list, tuple)):
+                raise ForecastError(f"{name}: expected a {{t, tau, cov}} table or a (t, tau, cov) tuple, "
+                                    f"found {describe(p)}")
             else:
                 try:
                     tj, tauj, cj = p

@@ -11,7 +11,7 @@ File layout (JSON shown; TOML uses the same keys)::
     }
 
 Each system entry is one matrix or a list of per-step matrices (T of them for
-A, B, Q, R; T+1 for C, V).  Forecast models: ``window`` (W, H, gamma, alpha,
+A, B, Q, R; T+1 for C, V); a flat list of numbers is one 1 x 1 matrix per step.  Forecast models: ``window`` (W, H, gamma, alpha,
 optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
 (unforecast, portions = list of {t, tau, cov}).
 """
@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..exceptions import ProblemFileError
+from ._validate import describe
 from .forecast import Forecast
 from .system import LQGSystem
 
@@ -76,7 +77,7 @@ class Problem:
 
 def _check_keys(obj: Any, where: str, required: set[str], optional: set[str]) -> Mapping[str, Any]:
     if not isinstance(obj, Mapping):
-        raise ProblemFileError(f"{where}: expected a table/object, found {type(obj).__name__}")
+        raise ProblemFileError(f"{where}: expected a table/object, found {describe(obj)}")
     unknown = set(obj) - required - optional
     if unknown:
         allowed = ", ".join(sorted(required | optional))
@@ -100,7 +101,7 @@ def parse_problem(data: Any) -> Problem:
     top = _check_keys(data, "problem", {"horizon", "system", "forecast"}, _TOP_KEYS - {"horizon", "system", "forecast"})
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
-            raise ProblemFileError(f"{key}: expected a string")
+            raise ProblemFileError(f"{key}: expected a string, found {describe(top[key])}")
     sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT"})
     system = LQGSystem.create(
         sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
@@ -108,11 +109,16 @@ def parse_problem(data: Any) -> Problem:
     )
     fd = top["forecast"]
     if not isinstance(fd, Mapping):
-        raise ProblemFileError("forecast: expected a table/object")
-    model = fd.get("model")
-    if model not in _FORECAST_KEYS:
+        raise ProblemFileError(f"forecast: expected a table/object, found {describe(fd)}")
+    if "model" not in fd:
         raise ProblemFileError(
-            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}"
+            f"forecast: missing required key 'model'; one of {sorted(_FORECAST_KEYS)}"
+        )
+    model = fd["model"]
+    if not isinstance(model, str) or model not in _FORECAST_KEYS:
+        found = repr(model) if isinstance(model, str) else describe(model)
+        raise ProblemFileError(
+            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {found}"
         )
     req, opt = _FORECAST_KEYS[model]
     _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
@@ -157,11 +163,32 @@ def load_problem(path: str | Path) -> Problem:
         raise ProblemFileError(f"{path}: cannot read file ({exc.strerror or exc})") from None
     try:
         text = raw.decode("utf-8")
-        data = json.loads(text) if suffix == ".json" else tomllib.loads(text)
+        data = json.loads(text, object_pairs_hook=_unique_keys) if suffix == ".json" else tomllib.loads(text)
     except UnicodeDecodeError as exc:
         raise ProblemFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise ProblemFileError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ProblemFileError(f"{path}: invalid TOML: {exc}") from None
-    return parse_problem(data)
+    except _DuplicateKey as exc:
+        raise ProblemFileError(f"{path}: key {exc.args[0]!r} appears twice in one object") from None
+    except RecursionError:
+        raise ProblemFileError(f"{path}: nested too deeply to be a problem file") from None
+    try:
+        return parse_problem(data)
+    except RecursionError:  # a file nested just below the decoder's limit
+        raise ProblemFileError(f"{path}: nested too deeply to be a problem file") from None
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """JSON objects with a repeated key are errors (json keeps the last one silently)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
