@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from lqgf_opt import load_problem, solve
-from lqgf_opt import montecarlo as mc
+from lqgf_opt.simulation import montecarlo as mc
+from lqgf_opt.simulation.montecarlo.fast import FastLinear
+from lqgf_opt.simulation.montecarlo.noise import NoisePlan
 from lqgf_opt.simulation.evaluation import evaluate_linear, exact_cost
 from lqgf_opt.simulation.policies import default_policy_names, linear_policy
 
@@ -45,8 +47,8 @@ class _NoRNG:
 
 def kernel_split(sol, blocks: int, repeats: int) -> tuple[float, float, float]:
     """ns per trajectory-step of the fast kernel with and without random-number generation."""
-    plan = mc._Plan.build(sol.system, sol.forecast)
-    fast = mc._FastLinear(linear_policy("optimal", sol), plan)
+    plan = NoisePlan.build(sol.system, sol.forecast)
+    fast = FastLinear(linear_policy("optimal", sol), plan)
     steps = blocks * mc.BLOCK * sol.system.T
     full = median_time(lambda: fast.run(1, 0, blocks, 0), repeats) / steps * 1e9
     real = np.random.Generator

@@ -4,7 +4,8 @@ The closed-form core needs only numpy and scipy.  Conventions are stated once
 in ``docs/theory.md``.
 """
 
-from .closed_form.controller import OnlineController, Policy
+from .closed_form.controller import OnlineController
+from .policy import Policy
 from .exceptions import (
     DimensionError,
     ForecastError,

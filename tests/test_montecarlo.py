@@ -21,7 +21,7 @@ from lqgf_opt import (
     solve,
 )
 from lqgf_opt.simulation.evaluation import evaluate_linear, exact_cost
-from lqgf_opt.simulation.montecarlo import BLOCK, psd_factor, simulate
+from lqgf_opt.simulation.montecarlo import BLOCK, psd_factors, simulate
 from lqgf_opt.simulation.policies import LinearPolicy, default_policy_names
 
 from conftest import random_case as random_problem
@@ -405,11 +405,11 @@ def test_mean_and_stderr_are_the_sample_statistics():
     assert_allclose(res.std, J.std(ddof=1), rtol=1e-9, atol=0)
 
 
-def test_psd_factor():
+def test_psd_factors():
     rng = np.random.default_rng(0)
     G = rng.normal(size=(4, 2))
     M = np.stack([G @ G.T, np.zeros((4, 4)), np.eye(4)])
-    F = psd_factor(M)
+    F = psd_factors(M)
     assert [f.shape[1] for f in F] == [2, 0, 4]
     for f, m in zip(F, M):
         assert_allclose(f @ f.T, m, rtol=0, atol=1e-13 * max(1.0, np.abs(m).max()))  # eigh round-off

@@ -26,7 +26,7 @@ STACKED = PKG / "stacked"
 
 #: package-internal modules the program may use (besides its own)
 ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.problem", "lqgf_opt.exceptions",
-           "lqgf_opt.model._validate"}
+           "lqgf_opt.model._validate", "lqgf_opt.policy"}
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",
@@ -109,6 +109,14 @@ def test_stacked_modules_import_only_whitelisted_code():
     bad, seen = violations([(f, _module_name(f)) for f in files])
     assert bad == []
     assert {m for m in seen if not m.startswith("lqgf_opt.stacked")} <= ALLOWED
+
+
+def test_the_policy_protocol_imports_no_route():
+    # the stacked program may offer a runnable policy on lqgf_opt.policy, so the
+    # protocol module must itself stay clear of the closed form
+    bad, seen = violations([(PKG / "policy.py", "lqgf_opt.policy")])
+    assert bad == []
+    assert seen <= ALLOWED
 
 
 def test_the_import_check_catches_forbidden_imports(tmp_path):

@@ -1,0 +1,206 @@
+"""The runnable baseline policies: a linear policy step by step, truncated lookahead, earliest reveal."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Mapping
+
+import numpy as np
+
+from ...closed_form.controller import OnlineController
+from ...exceptions import ForecastError, ValidationError
+from ...model.forecast import Forecast
+from ...model.system import LQGSystem
+from ...policy import BatchedPolicy, LinearLoop
+
+if TYPE_CHECKING:
+    from ...closed_form.solution import Solution
+    from .linear import LinearPolicy
+
+__all__ = ["LinearController", "TruncatedController", "EarliestController"]
+
+
+def _solve(system: LQGSystem, forecast: Forecast) -> "Solution":
+    from ...closed_form.solver import solve
+
+    return solve(system, forecast)
+
+
+class LinearController(LinearLoop):
+    """Run a :class:`LinearPolicy` step by step (the :class:`lqgf_opt.Policy` protocol).
+
+    Portions are handed in according to ``policy.schedule``
+    (:meth:`reveal_schedule`); the simulator honours it.
+
+    Parameters
+    ----------
+    policy : LinearPolicy
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3), Forecast.none(1, horizon=3))
+    >>> from lqgf_opt.simulation.policies import linear_policy
+    >>> ctrl = linear_policy("classical", sol).controller()
+    >>> ctrl.reset(2)
+    >>> ctrl.step(np.ones((2, 1)), {}).shape
+    (2, 1)
+    """
+
+    def __init__(self, policy: "LinearPolicy") -> None:
+        self.policy = policy
+        self.name = policy.name
+        sysm = policy.system
+        self._n, self._m, self._k, self._T = sysm.n, sysm.m, sysm.k, sysm.T
+        fc = policy.forecast
+        self._declared: list[set[int]] = [set() for _ in range(self._T)]
+        for i, s in zip(fc.t.tolist(), policy.schedule.tolist()):
+            self._declared[s].add(i)
+        self._ff = [policy.feedforward(t) for t in range(self._T)]
+        self.reset()
+
+    def reset(self, batch: int | None = None) -> None:
+        """Start a new run: x-hat_{0|-1} = 0, nothing handed in."""
+        self._reset_state(batch)
+
+    def reveal_schedule(self, forecast: Forecast | None = None) -> np.ndarray:
+        """``policy.schedule``: the step at which each portion is to be handed in."""
+        return self.policy.reveal_schedule(forecast)
+
+    def step(self, y: Any, revealed: Mapping[int, Any] | None = None) -> np.ndarray:
+        """Consume y_t and the portions handed in at t; return u_t.
+
+        Raises
+        ------
+        ForecastError
+            A key no portion is scheduled for at this step.
+        DimensionError
+            Wrong shapes, or the horizon is reached.
+        """
+        t = self._check_step()
+        pol, sysm = self.policy, self.policy.system
+        y = self._vector(y, self._k, f"y[{t}]")
+        self._take(t, revealed or {}, self._declared[t], "scheduled for this step")
+        idx, gains = self._ff[t]
+        u = self._advance(t, y, sysm.C[t], pol.L[t], pol.K[t], idx, gains, sysm.A[t], sysm.B[t],
+                          predict=pol.predict)
+        return u
+
+
+class TruncatedController(BatchedPolicy):
+    """``truncated-<h>``: the optimal law of ``forecast.truncated(h)``, made causal.
+
+    Portions arrive at their true reveal time tau; the controller withholds a
+    portion of w_i until max(tau, i - h + 1) and then hands it to an
+    :class:`~lqgf_opt.OnlineController` of the truncated problem.
+
+    Parameters
+    ----------
+    solution : Solution
+        Solution of the original problem.
+    h : int
+        Lookahead, h >= 1.
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3), Forecast.preview(1, horizon=3, H=3))
+    >>> ctrl = TruncatedController(sol, 1)
+    >>> ctrl.reset()
+    >>> ctrl.step([0.0], {0: [1.0], 1: [0.5], 2: [0.2]}).shape   # w_1, w_2 held back
+    (1,)
+    """
+
+    def __init__(self, solution: "Solution", h: int) -> None:
+        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
+            raise ValidationError(f"h: must be an integer >= 1, found {h!r}")
+        self.h = int(h)
+        self.name = f"truncated-{self.h}"
+        fc = solution.forecast
+        self.inner = OnlineController(_solve(solution.system, fc.truncated(self.h)))
+        self._n, self._T = solution.system.n, solution.system.T
+        self._declared: list[set[int]] = [set() for _ in range(self._T)]
+        for i, tau in zip(fc.t.tolist(), fc.tau.tolist()):
+            self._declared[tau].add(i)
+        self.reset()
+
+    def reset(self, batch: int | None = None) -> None:
+        """Start a new run; nothing held."""
+        self._start(batch)
+        self.inner.reset(batch)
+        self._held: dict[int, dict[int, np.ndarray]] = {}
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """The inner controller's x-hat_t."""
+        return self.inner.x_hat
+
+    def step(self, y: Any, revealed: Mapping[int, Any] | None = None) -> np.ndarray:
+        """Hold back what the lookahead does not cover, release what is due, step.
+
+        Raises
+        ------
+        ForecastError
+            A key with no portion declared at this step.
+        DimensionError
+            Wrong shapes, or the horizon is reached.
+        """
+        t = self._check_step()
+        for i, val in (revealed or {}).items():
+            if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or int(i) not in self._declared[t]:
+                raise ForecastError(f"revealed[{i!r}] at step {t}: no portion of w_{i} is declared with tau={t}")
+            i = int(i)
+            v = self._vector(val, self._n, f"revealed[{i}] at step {t}")
+            due = self._held.setdefault(max(t, i - self.h + 1), {})
+            due[i] = due[i] + v if i in due else v.copy()
+        u = self.inner.step(y, self._held.pop(t, {}))
+        self._t = t + 1
+        return u
+
+
+class EarliestController(BatchedPolicy):
+    """``earliest``: the optimal law with every portion revealed at tau = 0.
+
+    Clairvoyant: :meth:`reveal_schedule` asks for every portion at t = 0, so
+    its cost is a lower bound on what any causal policy achieves.
+
+    Parameters
+    ----------
+    solution : Solution
+        Solution of the original problem.
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, solve
+    >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3), Forecast.preview(1, horizon=3, H=1))
+    >>> EarliestController(sol).reveal_schedule(sol.forecast).tolist()
+    [0, 0, 0]
+    """
+
+    name = "earliest"
+
+    def __init__(self, solution: "Solution") -> None:
+        self.forecast = solution.forecast
+        self.inner = OnlineController(_solve(solution.system, solution.forecast.earliest()))
+        self._T = solution.system.T
+        self.reset()
+
+    def reset(self, batch: int | None = None) -> None:
+        """Start a new run."""
+        self._start(batch)
+        self.inner.reset(batch)
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """The inner controller's x-hat_t."""
+        return self.inner.x_hat
+
+    def reveal_schedule(self, forecast: Forecast | None = None) -> np.ndarray:
+        """Every portion at step 0."""
+        return np.zeros(self.forecast.K, dtype=np.int64)
+
+    def step(self, y: Any, revealed: Mapping[int, Any] | None = None) -> np.ndarray:
+        """Step the inner controller (all portions are expected at t = 0)."""
+        t = self._check_step()
+        u = self.inner.step(y, revealed)
+        self._t = t + 1
+        return u
