@@ -14,7 +14,6 @@ are meant for every numeric field of the package, including new ones.
 
 from __future__ import annotations
 
-import datetime
 import numbers
 from collections.abc import Mapping
 from typing import Any
@@ -51,7 +50,7 @@ def describe(value: Any) -> str:
         return "a table/object"
     if isinstance(value, (list, tuple)):
         return f"a list of {len(value)} item(s)"
-    if isinstance(value, (datetime.date, datetime.time)):
+    if type(value).__module__ == "datetime":  # TOML dates and times
         return f"a date/time ({value})"
     if isinstance(value, np.ndarray):
         return f"an array of shape {value.shape}"
