@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 
 from conftest import EXAMPLES, random_psd
 from lqgf_opt import Forecast, LQGSystem, ValidationError, load_problem, solve
-from lqgf_opt.simulation.montecarlo import psd_factor
+from lqgf_opt.simulation.montecarlo.noise import psd_factors as psd_factor
 from lqgf_opt.simulation.stationary import exact_per_step, simulate_stationary
 
 control = pytest.importorskip("control")

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from ..exceptions import ForecastError, ValidationError
-from .controller import BatchedPolicy
+from ..policy import BatchedPolicy
 
 if TYPE_CHECKING:
     from .stationary_solution import StationarySolution

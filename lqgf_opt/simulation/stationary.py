@@ -35,7 +35,7 @@ from scipy import linalg as sla
 
 from ..closed_form.stationary_controller import StationaryController, policy_gains
 from ..exceptions import SolverError, ValidationError, missing_dependency
-from .montecarlo import psd_factor
+from .montecarlo.noise import psd_factors as psd_factor
 
 __all__ = ["StationaryExactCost", "StationaryMonteCarlo", "exact_per_step", "closed_loop",
            "default_burn_in", "simulate_stationary", "default_stationary_policies", "MAX_JOINT_DIM"]
