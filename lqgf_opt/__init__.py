@@ -11,6 +11,7 @@ from .exceptions import (
     ForecastError,
     LqgfError,
     MissingDependencyError,
+    OutputError,
     ProblemFileError,
     SolverError,
     ValidationError,
@@ -27,5 +28,5 @@ __all__ = [
     "LQGSystem", "Forecast", "Problem", "load_problem", "parse_problem", "solve",
     "Solution", "Cost", "OnlineController", "Policy",
     "LqgfError", "ValidationError", "DimensionError", "ForecastError",
-    "ProblemFileError", "SolverError", "MissingDependencyError", "__version__",
+    "ProblemFileError", "OutputError", "SolverError", "MissingDependencyError", "__version__",
 ]

@@ -15,6 +15,7 @@ __all__ = [
     "DimensionError",
     "ForecastError",
     "ProblemFileError",
+    "OutputError",
     "SolverError",
     "MissingDependencyError",
 ]
@@ -38,6 +39,10 @@ class ForecastError(ValidationError):
 
 class ProblemFileError(ValidationError):
     """A problem file cannot be read: bad syntax, unknown or missing keys."""
+
+
+class OutputError(LqgfError, OSError):
+    """An output file or folder cannot be created or written."""
 
 
 class SolverError(LqgfError, RuntimeError):

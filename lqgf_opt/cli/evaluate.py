@@ -6,6 +6,7 @@ from ..simulation.evaluation import evaluate_policies
 from ..simulation.policies import BUILTIN_POLICIES, default_policy_names
 from ..closed_form.solver import solve
 from ._common import add_problem_argument, print_json, read_problem
+from ._format import column_decimals, number_column, percent_column, table
 
 
 def register(sub) -> None:
@@ -31,13 +32,23 @@ def run(args) -> int:
         print_json({name: c.total for name, c in costs.items()})
         return 0
     title = problem.name or args.file
-    opt = sol.cost.total
-    lines = [f"lqgf evaluate: {title}  (exact expected cost; J* = {opt:.10g})",
-             f"  {'policy':<16s}{'cost':>18s}{'cost - J*':>16s}{'vs J*':>10s}"]
-    for name, c in costs.items():
-        rel = 100.0 * (c.total - opt) / opt if opt else float("nan")
-        flag = "  (clairvoyant bound)" if c.anticipative else ""
-        lines.append(f"  {name:<16s}{c.total:>18.10g}{c.total - opt:>16.6g}{rel:>9.3f}%{flag}")
+    opt, base = sol.cost.total, sol.cost.classical
+    lines = [f"lqgf evaluate: {title}  (exact expected cost; J* = {opt:.10g}, classical J = {base:.10g})"]
+    names = list(costs)
+    totals = [costs[n].total for n in names]
+    dec = column_decimals(totals, digits=10)
+    nan = float("nan")
+    lines += table(
+        ["policy", "cost", "cost - J*", "above J*", "saving vs classical"],
+        [names, number_column(totals, 10), number_column([t - opt for t in totals], 10, decimals=dec),
+         percent_column([100.0 * (t - opt) / opt if opt else nan for t in totals]),
+         percent_column([100.0 * (base - t) / base if base else nan for t in totals])],
+    )
+    for i, n in enumerate(names):
+        if costs[n].anticipative:
+            lines[i + 2] += "  (clairvoyant bound)"
+    lines.append("  above J* = (cost - J*) / J*")
+    lines.append("  saving vs classical = (classical J - cost) / classical J, the base `lqgf solve` uses")
     total = {name: c.total for name, c in costs.items()}
     if {"classical", "filter-only", "optimal"} <= set(total):
         rows = [("value of the forecast", "classical - optimal", total["classical"] - total["optimal"]),
@@ -49,7 +60,7 @@ def run(args) -> int:
             rows.append((f"  lookahead step {h}", f"{prev_name} - truncated-{h}", prev - cur))
             prev, prev_name, h = cur, f"truncated-{h}", h + 1
         lines.append("")
-        for label, how, val in rows:
-            lines.append(f"  {label:<24s}{how:<30s}{val:>14.8g}")
+        for (label, how, _), cell in zip(rows, number_column([r[2] for r in rows], 10)):
+            lines.append(f"  {label:<24s}{how:<30s}{cell}")
     print("\n".join(lines))
     return 0

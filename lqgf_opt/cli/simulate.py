@@ -9,6 +9,7 @@ from ..simulation.montecarlo import simulate
 from ..simulation.policies import BUILTIN_POLICIES
 from ..closed_form.solver import solve
 from ._common import add_problem_argument, print_json, read_problem
+from ._format import number_column
 
 
 def register(sub) -> None:
@@ -62,15 +63,16 @@ def run(args) -> int:
 def summary(problem, res, exact: float, optimal: float, source: str = "") -> str:
     title = problem.name or source or "problem"
     lines = [f"lqgf simulate: {title}  (policy {res.policy}, {res.samples} samples, seed {res.seed})"]
-    rows = [("mean cost", f"{res.mean:.8g}"), ("standard error", f"{res.stderr:.4g}"),
-            ("95% CI", f"[{res.ci95[0]:.8g}, {res.ci95[1]:.8g}]")]
-    if math.isfinite(res.stderr) and res.stderr > 0:
-        rows.append(("exact expected cost", f"{exact:.8g}  (mean - exact = {res.z_score(exact):+.2f} SE)"))
-    else:
-        rows.append(("exact expected cost", f"{exact:.8g}"))
-    rows.append(("J* (optimal)", f"{optimal:.8g}"))
+    # one number format for the whole column, so the decimal points line up
+    vals = [res.mean, res.stderr, res.ci95[0], res.ci95[1], exact, optimal]
+    mean, se, lo, hi, ex, opt = number_column(vals, digits=8)
+    z = res.z_score(exact) if math.isfinite(res.stderr) and res.stderr > 0 else None
+    rows = [("mean cost", f" {mean}"), ("standard error", f" {se}" if math.isfinite(res.stderr) else " n/a"),
+            ("95% CI", f"[{lo}, {hi.strip()}]" if math.isfinite(res.ci95[0] - res.ci95[1]) else " n/a"),
+            ("exact expected cost", f" {ex}" + (f"  (mean - exact = {z:+.2f} SE)" if z is not None else "")),
+            ("J* (optimal)", f" {opt}")]
     for name, val in rows:
-        lines.append(f"  {name:<22s}{val}")
+        lines.append(f"  {name:<22s}{val}".rstrip())
     if res.anticipative:
         lines.append("  note: the policy is clairvoyant (a lower bound, not a causal policy)")
     rate = res.samples * (len(res.per_step) - 1) / res.elapsed_s if res.elapsed_s > 0 else float("nan")

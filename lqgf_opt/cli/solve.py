@@ -1,11 +1,14 @@
-"""``lqgf solve FILE [--json]``: the closed-form solution."""
+"""``lqgf solve FILE [--json] [--fields LIST]``: the closed-form solution."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..closed_form.solution import Solution
 from ..closed_form.solver import solve
+from ..exceptions import ValidationError
 from ._common import add_problem_argument, print_json, read_problem
+from ._format import align_points, number_column
 
 
 def register(sub) -> None:
@@ -13,15 +16,32 @@ def register(sub) -> None:
                        description="Solve a problem file in closed form (Theorem 3.1, Eq. 25).")
     add_problem_argument(p)
     p.add_argument("--json", action="store_true",
-                   help="print one JSON object: cost, P, K, Sigma, L and N0")
+                   help="print one JSON object: horizon, dimensions, cost, P, K, Sigma, L and N0")
+    p.add_argument("--fields", metavar="LIST", default=None,
+                   help="comma-separated keys of the JSON object to print, e.g. cost,K "
+                        f"(implies --json; any of {','.join(Solution.JSON_FIELDS)})")
     p.set_defaults(func=run)
 
 
+def parse_fields(text: str) -> list[str]:
+    """The ``--fields`` list, checked before any work is done."""
+    fields = [f.strip() for f in text.split(",") if f.strip()]
+    if not fields:
+        raise ValidationError(f"--fields: empty list; choose from {','.join(Solution.JSON_FIELDS)}")
+    unknown = [f for f in fields if f not in Solution.JSON_FIELDS]
+    if unknown:
+        raise ValidationError(
+            f"--fields: unknown field(s) {', '.join(unknown)}; choose from {','.join(Solution.JSON_FIELDS)}"
+        )
+    return fields
+
+
 def run(args) -> int:
+    fields = None if args.fields is None else parse_fields(args.fields)
     problem = read_problem(args.file)
     sol = solve(problem)
-    if args.json:
-        print_json(sol.to_json())
+    if args.json or fields is not None:
+        print_json(sol.to_json(fields))
         return 0
     print(summary(problem, sol, args.file))
     return 0
@@ -44,16 +64,22 @@ def summary(problem, sol, source: str = "") -> str:
         ("value of forecast", c.value), ("  from feedforward", c.value_control),
         ("  from the filter", c.value_filter),
     ]
-    for name, val in rows:
-        lines.append(f"    {name:<26s}{val:>16.8g}")
+    labels = [name for name, _ in rows]
+    cells = [x.strip() for x in number_column([val for _, val in rows], digits=10)]
     if c.classical > 0:
-        lines.append(f"    {'saving vs classical':<26s}{100.0 * c.value / c.classical:>15.3f}%")
+        # the same base as the "saving" column of `lqgf evaluate`: the classical cost
+        labels.append("saving vs classical")
+        cells.append(f"{100.0 * c.value / c.classical:.3f}%")
+    for name, cell in zip(labels, align_points(cells)):
+        lines.append(f"    {name:<26s}{cell}".rstrip())
+    if c.classical > 0:
+        lines.append("    (saving = value of forecast / classical J)")
     lines.append("")
-    np.set_printoptions(precision=5, suppress=True, linewidth=100)
-    lines.append("  P_0 =")
-    lines.extend("    " + row for row in str(sol.P[0]).splitlines())
-    lines.append("  K_0 =")
-    lines.extend("    " + row for row in str(sol.K[0]).splitlines())
+    with np.printoptions(precision=5, suppress=True, linewidth=100):
+        lines.append("  P_0 =")
+        lines.extend("    " + row for row in str(sol.P[0]).splitlines())
+        lines.append("  K_0 =")
+        lines.extend("    " + row for row in str(sol.K[0]).splitlines())
     if fc.K:
         gaps = np.linalg.eigvalsh(sol.P[fc.t + 1] - sol.N0)[:, 0]
         lines.append("")
@@ -61,7 +87,6 @@ def summary(problem, sol, source: str = "") -> str:
                      "(>= 0: every forecast helps)")
         top = np.argsort(sol.savings)[::-1][:5]
         lines.append("  largest savings Tr((P_(t+1) - N_0) hat-W):")
-        for j in top:
-            lines.append(f"    t={int(fc.t[j]):<5d} tau={int(fc.tau[j]):<5d} {sol.savings[j]:.6g}")
+        for j, cell in zip(top, number_column(sol.savings[top].tolist(), digits=6)):
+            lines.append(f"    t={int(fc.t[j]):<5d} tau={int(fc.tau[j]):<5d} {cell}")
     return "\n".join(lines)
-

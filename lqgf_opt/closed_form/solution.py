@@ -151,19 +151,43 @@ class Solution:
 
         return OnlineController(self)
 
-    def to_json(self) -> dict[str, Any]:
-        """The JSON object printed by ``lqgf solve --json``."""
-        return {
-            "horizon": self.system.T,
-            "dimensions": {"n": self.system.n, "m": self.system.m, "k": self.system.k},
-            "cost": self.cost.as_dict(),
-            "P": self.P.tolist(),
-            "K": self.K.tolist(),
-            "Sigma": self.Sigma.tolist(),
-            "L": self.L.tolist(),
-            "N0": [
+    #: Top-level keys of :meth:`to_json`, in output order.
+    JSON_FIELDS = ("horizon", "dimensions", "cost", "P", "K", "Sigma", "L", "N0")
+
+    def to_json(self, fields: Any = None) -> dict[str, Any]:
+        """The JSON object printed by ``lqgf solve --json``.
+
+        Parameters
+        ----------
+        fields : iterable of str, optional
+            Keys to include (a subset of :attr:`JSON_FIELDS`); default all.
+            Only the selected arrays are converted, which is what makes
+            ``--fields cost`` fast on long horizons.
+
+        Raises
+        ------
+        ValidationError
+            An unknown field name.
+        """
+        from ..exceptions import ValidationError
+
+        build = {
+            "horizon": lambda: self.system.T,
+            "dimensions": lambda: {"n": self.system.n, "m": self.system.m, "k": self.system.k},
+            "cost": self.cost.as_dict,
+            "P": self.P.tolist,
+            "K": self.K.tolist,
+            "Sigma": self.Sigma.tolist,
+            "L": self.L.tolist,
+            "N0": lambda: [
                 {"t": int(a), "tau": int(b), "matrix": c.tolist(), "saving": float(s)}
                 for a, b, c, s in zip(self.forecast.t, self.forecast.tau, self.N0, self.savings)
             ],
         }
-
+        chosen = self.JSON_FIELDS if fields is None else tuple(fields)
+        unknown = [f for f in chosen if f not in build]
+        if unknown:
+            raise ValidationError(
+                f"fields: unknown field(s) {unknown}; choose from {', '.join(self.JSON_FIELDS)}"
+            )
+        return {f: build[f]() for f in self.JSON_FIELDS if f in chosen}
