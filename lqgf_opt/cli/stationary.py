@@ -20,10 +20,10 @@ def _title(problem, source: str) -> str:
 
 
 # ---------------------------------------------------------------------- solve
-def run_solve(args, problem) -> int:
+def run_solve(args, problem, fields=None) -> int:
     sol = solve(problem)
-    if args.json:
-        print_json(sol.to_json())
+    if args.json or fields is not None:
+        print_json(sol.to_json(fields))
         return 0
     print(solve_summary(problem, sol, args.file))
     return 0

@@ -144,17 +144,37 @@ class StationarySolution:
 
         return controller_statespace(self, dt=dt)
 
-    def to_json(self) -> dict[str, Any]:
-        """The JSON object printed by ``lqgf solve --json`` (no time axis; costs per step)."""
+    JSON_FIELDS = ("horizon", "dimensions", "cost", "P", "K", "Sigma", "L", "N0")
+
+    def to_json(self, fields: Any = None) -> dict[str, Any]:
+        """The JSON object printed by ``lqgf solve --json`` (no time axis; costs per step).
+
+        Parameters
+        ----------
+        fields : iterable of str, optional
+            Keys to include (a subset of :attr:`JSON_FIELDS`); default all.
+
+        Raises
+        ------
+        ValidationError
+            An unknown field name.
+        """
+        from ..exceptions import ValidationError
+
         s = self.system
-        return {
-            "horizon": INFINITE,
-            "dimensions": {"n": s.n, "m": s.m, "k": s.k},
-            "cost": self.cost.as_dict(),
-            "P": self.P.tolist(),
-            "K": self.K.tolist(),
-            "Sigma": self.Sigma.tolist(),
-            "L": self.L.tolist(),
-            "N0": [{"lag": int(a), "matrix": c.tolist(), "saving": float(v)}
-                   for a, c, v in zip(self.forecast.lags, self.N0, self.savings)],
+        build = {
+            "horizon": lambda: INFINITE,
+            "dimensions": lambda: {"n": s.n, "m": s.m, "k": s.k},
+            "cost": self.cost.as_dict,
+            "P": self.P.tolist,
+            "K": self.K.tolist,
+            "Sigma": self.Sigma.tolist,
+            "L": self.L.tolist,
+            "N0": lambda: [{"lag": int(a), "matrix": c.tolist(), "saving": float(v)}
+                           for a, c, v in zip(self.forecast.lags, self.N0, self.savings)],
         }
+        chosen = self.JSON_FIELDS if fields is None else tuple(fields)
+        unknown = [f for f in chosen if f not in build]
+        if unknown:
+            raise ValidationError(f"fields: unknown field(s) {unknown}; choose from {', '.join(self.JSON_FIELDS)}")
+        return {f: build[f]() for f in self.JSON_FIELDS if f in chosen}
