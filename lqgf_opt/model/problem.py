@@ -12,7 +12,10 @@ File layout (JSON shown; TOML uses the same keys)::
     }
 
 Each system entry is one matrix or a list of per-step matrices (T of them for
-A, B, Q, R; T+1 for C, V).  Forecast models: ``window`` (W, H, gamma, alpha,
+A, B, Q, R; T+1 for C, V); a flat list of numbers is one 1 x 1 matrix per step.
+``"horizon": "infinite"`` is the stationary problem: one constant matrix per
+entry, X optional, no QT, and the same forecast models (``explicit`` portions
+are ``{lag, cov}``).  Forecast models: ``window`` (W, H, gamma, alpha,
 optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
 (unforecast, portions = list of {t, tau, cov}).  ``system`` may also carry
 ``x0_mean`` (an n-vector) and ``w_mean`` (one n-vector or T of them).
@@ -29,7 +32,9 @@ from typing import Any, Mapping
 
 from ..exceptions import ProblemFileError
 from .constraints import ChanceConstraint, ExpectedConstraint, parse_constraints
+from ._validate import describe
 from .forecast import Forecast
+from .stationary import INFINITE, StationaryForecast, StationarySystem, is_infinite
 from .system import LQGSystem
 
 __all__ = ["Problem", "load_problem", "parse_problem"]
@@ -75,10 +80,15 @@ class Problem:
         if items and all(isinstance(c, (ChanceConstraint, ExpectedConstraint)) for c in items):
             specs = self.constraint_specs or [c.as_dict() for c in items]
             parsed = tuple(items)
-        else:
+        elif items:
+            if self.stationary:
+                raise ProblemFileError("constraints: not supported for a stationary "
+                                       "(horizon \"infinite\") problem")
             specs = copy.deepcopy(items)
             s = self.system
             parsed = parse_constraints(items, n=s.n, m=s.m, T=s.T)
+        else:
+            specs, parsed = [], ()
         object.__setattr__(self, "constraints", parsed)
         object.__setattr__(self, "constraint_specs", specs)
 
@@ -86,6 +96,11 @@ class Problem:
     def constrained(self) -> bool:
         """True when the problem declares constraints (solved by the stacked program)."""
         return bool(self.constraints)
+
+    @property
+    def stationary(self) -> bool:
+        """True for an infinite-horizon problem (``"horizon": "infinite"``)."""
+        return isinstance(self.system, StationarySystem)
 
     def __repr__(self) -> str:
         named = f"name={self.name!r}, " if self.name else ""
@@ -117,7 +132,7 @@ class Problem:
             out["name"] = self.name
         if self.description:
             out["description"] = self.description
-        out["horizon"] = self.system.T
+        out["horizon"] = INFINITE if self.stationary else self.system.T
         out["system"] = self.system.to_dict()
         out["forecast"] = self.forecast.to_dict()
         if self.constraint_specs:
@@ -127,7 +142,7 @@ class Problem:
 
 def _check_keys(obj: Any, where: str, required: set[str], optional: set[str]) -> Mapping[str, Any]:
     if not isinstance(obj, Mapping):
-        raise ProblemFileError(f"{where}: expected a table/object, found {type(obj).__name__}")
+        raise ProblemFileError(f"{where}: expected a table/object, found {describe(obj)}")
     unknown = set(obj) - required - optional
     if unknown:
         allowed = ", ".join(sorted(required | optional))
@@ -151,7 +166,9 @@ def parse_problem(data: Any) -> Problem:
     top = _check_keys(data, "problem", {"horizon", "system", "forecast"}, _TOP_KEYS - {"horizon", "system", "forecast"})
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
-            raise ProblemFileError(f"{key}: expected a string")
+            raise ProblemFileError(f"{key}: expected a string, found {describe(top[key])}")
+    if is_infinite(top["horizon"]):
+        return _parse_stationary(top)
     sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT", "x0_mean", "w_mean"})
     system = LQGSystem.create(
         sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
@@ -160,11 +177,16 @@ def parse_problem(data: Any) -> Problem:
     )
     fd = top["forecast"]
     if not isinstance(fd, Mapping):
-        raise ProblemFileError("forecast: expected a table/object")
-    model = fd.get("model")
-    if model not in _FORECAST_KEYS:
+        raise ProblemFileError(f"forecast: expected a table/object, found {describe(fd)}")
+    if "model" not in fd:
         raise ProblemFileError(
-            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}"
+            f"forecast: missing required key 'model'; one of {sorted(_FORECAST_KEYS)}"
+        )
+    model = fd["model"]
+    if not isinstance(model, str) or model not in _FORECAST_KEYS:
+        found = repr(model) if isinstance(model, str) else describe(model)
+        raise ProblemFileError(
+            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {found}"
         )
     req, opt = _FORECAST_KEYS[model]
     _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
@@ -186,6 +208,36 @@ def parse_problem(data: Any) -> Problem:
     if not isinstance(cons, list):
         raise ProblemFileError(f"constraints: expected a list of tables, found {type(cons).__name__}")
     return Problem(system, forecast, top.get("name", ""), top.get("description", ""), cons)
+
+
+def _parse_stationary(top: Mapping[str, Any]) -> Problem:
+    """``"horizon": "infinite"``: constant matrices (X optional, no QT), a stationary forecast."""
+    if top.get("constraints"):
+        raise ProblemFileError("constraints: not supported for a stationary (horizon \"infinite\") problem")
+    sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED - {"X"}, {"X"})
+    system = StationarySystem.create(sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"],
+                                     sysd.get("X"), sysd["V"])
+    fd = top["forecast"]
+    if not isinstance(fd, Mapping):
+        raise ProblemFileError("forecast: expected a table/object")
+    model = fd.get("model")
+    if model not in _FORECAST_KEYS:
+        raise ProblemFileError(f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}")
+    req, opt = _FORECAST_KEYS[model]
+    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    if model == "window":
+        forecast = StationaryForecast.window(fd["W"], H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
+                                             convention=fd.get("convention", "lookahead"))
+    elif model == "preview":
+        forecast = StationaryForecast.preview(fd["W"], H=fd["H"])
+    elif model == "none":
+        forecast = StationaryForecast.none(fd["W"])
+    else:
+        if not isinstance(fd["portions"], list):
+            raise ProblemFileError("forecast.portions: expected a list of {lag, cov} tables "
+                                   "(a stationary portion is revealed lag steps ahead)")
+        forecast = StationaryForecast.explicit(fd["unforecast"], fd["portions"], n=system.n)
+    return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
 
 
 def load_problem(path: str | Path) -> Problem:
@@ -212,11 +264,32 @@ def load_problem(path: str | Path) -> Problem:
         raise ProblemFileError(f"{path}: cannot read file ({exc.strerror or exc})") from None
     try:
         text = raw.decode("utf-8")
-        data = json.loads(text) if suffix == ".json" else tomllib.loads(text)
+        data = json.loads(text, object_pairs_hook=_unique_keys) if suffix == ".json" else tomllib.loads(text)
     except UnicodeDecodeError as exc:
         raise ProblemFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise ProblemFileError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ProblemFileError(f"{path}: invalid TOML: {exc}") from None
-    return parse_problem(data)
+    except _DuplicateKey as exc:
+        raise ProblemFileError(f"{path}: key {exc.args[0]!r} appears twice in one object") from None
+    except RecursionError:
+        raise ProblemFileError(f"{path}: nested too deeply to be a problem file") from None
+    try:
+        return parse_problem(data)
+    except RecursionError:  # a file nested just below the decoder's limit
+        raise ProblemFileError(f"{path}: nested too deeply to be a problem file") from None
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """JSON objects with a repeated key are errors (json keeps the last one silently)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out

@@ -20,7 +20,8 @@ import numpy as np
 
 from ._validate import as_matrix, as_sequence, check_covariance, check_int
 from .means import as_vector, mean_sequence
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, ValidationError
+from .stationary import StationarySystem, is_infinite
 
 __all__ = ["LQGSystem"]
 
@@ -99,7 +100,7 @@ class LQGSystem:
         X: Any,
         V: Any,
         *,
-        horizon: int,
+        horizon: int | str,
         QT: Any = None,
         x0_mean: Any = None,
         w_mean: Any = None,
@@ -115,8 +116,10 @@ class LQGSystem:
             One matrix, or ``horizon + 1`` matrices.
         X : array_like
             Covariance of the initial state, (n, n), positive semidefinite.
-        horizon : int
-            T >= 1.
+        horizon : int or "infinite"
+            T >= 1, or ``"infinite"`` for the stationary problem (constant
+            matrices, no terminal weight; returns a
+            :class:`~lqgf_opt.model.stationary.StationarySystem`).
         QT : array_like, optional
             Terminal weight; defaults to the last Q.
         x0_mean : array_like, optional
@@ -127,7 +130,7 @@ class LQGSystem:
 
         Returns
         -------
-        LQGSystem
+        LQGSystem or StationarySystem
 
         Raises
         ------
@@ -143,6 +146,10 @@ class LQGSystem:
         >>> sys.A.shape
         (20, 1, 1)
         """
+        if is_infinite(horizon):
+            if QT is not None:
+                raise ValidationError("system.QT: a stationary (infinite-horizon) system has no terminal weight")
+            return StationarySystem.create(A, B, C, Q, R, X, V)
         T = check_int(horizon, "horizon", 1)
         A_ = as_sequence(A, "system.A", T)
         n = A_.shape[1]
@@ -171,6 +178,26 @@ class LQGSystem:
             R=_frozen(R_), X=_frozen(X_), V=_frozen(V_),
             x0_mean=_frozen(x0m), w_mean=_frozen(wm),
         )
+
+    @classmethod
+    def from_statespace(cls, sys: Any, Q: Any, R: Any, X: Any, V: Any, *, horizon: int | str,
+                        QT: Any = None) -> "LQGSystem":
+        """Build a system from a discrete-time python-control ``StateSpace``.
+
+        Every input of ``sys`` is a control input; D must be zero; a
+        continuous-time system is refused.  See
+        :func:`lqgf_opt.model.statespace.from_statespace`.
+
+        Examples
+        --------
+        >>> import control                                                     # doctest: +SKIP
+        >>> plant = control.ss([[1.0]], [[1.0]], [[1.0]], [[0.0]], dt=True)    # doctest: +SKIP
+        >>> LQGSystem.from_statespace(plant, 1, 1, 1, 1, horizon=20).T         # doctest: +SKIP
+        20
+        """
+        from .statespace import from_statespace
+
+        return from_statespace(sys, Q, R, X, V, horizon=horizon, QT=QT)
 
     @property
     def QT(self) -> np.ndarray:
