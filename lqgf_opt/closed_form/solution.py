@@ -169,8 +169,7 @@ class Solution:
         return OnlineController(self)
 
     #: Top-level keys of :meth:`to_json`, in output order.
-    #: ``means`` (offset k_t, mean trajectory) appears only with known means.
-    JSON_FIELDS = ("horizon", "dimensions", "cost", "P", "K", "Sigma", "L", "N0", "means")
+    JSON_FIELDS = ("horizon", "dimensions", "cost", "P", "K", "Sigma", "L", "N0")
 
     def to_json(self, fields: Any = None) -> dict[str, Any]:
         """The JSON object printed by ``lqgf solve --json``.
@@ -208,7 +207,9 @@ class Solution:
             raise ValidationError(
                 f"fields: unknown field(s) {unknown}; choose from {', '.join(self.JSON_FIELDS)}"
             )
-        if self.system.has_means:
-            build["means"] = lambda: {"offset": self.offset.tolist(), "x_mean": self.x_mean.tolist(),
-                                      "u_mean": self.u_mean.tolist()}
-        return {f: build[f]() for f in self.JSON_FIELDS if f in chosen and f in build}
+        out = {f: build[f]() for f in self.JSON_FIELDS if f in chosen}
+        if fields is None and self.system.has_means:
+            # known means: the law's offset k_t and the mean trajectory
+            out["means"] = {"offset": self.offset.tolist(), "x_mean": self.x_mean.tolist(),
+                            "u_mean": self.u_mean.tolist()}
+        return out

@@ -42,6 +42,9 @@ class StationaryCost:
         sum_l Tr((P - N0(l)) hat-W^(l)).
     value_filter : float
         classical_est - est.
+    mean : float
+        Always 0: a stationary problem has no known means (the key matches
+        :class:`lqgf_opt.Cost`).
     """
 
     total: float
@@ -53,6 +56,7 @@ class StationaryCost:
     value: float
     value_control: float
     value_filter: float
+    mean: float = 0.0
 
     @property
     def per_step(self) -> float:
