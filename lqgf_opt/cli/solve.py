@@ -21,6 +21,9 @@ def register(sub) -> None:
     p.add_argument("--fields", metavar="LIST", default=None,
                    help="comma-separated keys of the JSON object to print, e.g. cost,K "
                         f"(implies --json; any of {','.join(Solution.JSON_FIELDS)})")
+    p.add_argument("--backend", choices=("cvxpy", "casadi"), default=None,
+                   help="on a file with constraints: the stacked program's modelling layer "
+                        "(default cvxpy; both solve with Clarabel)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,11 @@ def parse_fields(text: str) -> list[str]:
 def run(args) -> int:
     fields = None if args.fields is None else parse_fields(args.fields)
     problem = read_problem(args.file)
+    if problem.constrained:
+        # the closed form does not apply: the stacked program is the solver
+        from . import constrained
+
+        return constrained.run_solve(args, problem)
     if problem.stationary:
         return stationary.run_solve(args, problem, fields)
     sol = solve(problem)

@@ -337,7 +337,8 @@ def compare(
     tol = {**TOLERANCES, **(tolerances or {})}
     label = res.label
     fc = res.structure.forecast
-    Jstar = float(sol.cost.total)
+    # the program's responses carry the zero-mean part; known means are checked in verify/means.py
+    Jstar = float(sol.cost.total) - float(sol.cost.mean)
     checks = [Check.upper(f"cost: {label} |J - J*| / J*",
                           abs(res.cost - Jstar) / max(abs(Jstar), np.finfo(float).tiny),
                           tol["cost"], f"J = {res.cost:.12g}")]
@@ -445,7 +446,9 @@ def verify(
     cf_s = time.perf_counter() - t0
     st = build_structure(problem, probes=True)
     cl = closed_loop_responses(sol, st)
-    Jstar = float(sol.cost.total)
+    # known means separate (docs/theory.md): the responses carry the zero-mean
+    # part and verify/means.py checks the mean part against the stacked mean program
+    Jstar = float(sol.cost.total) - float(sol.cost.mean)
     checks: list[Check] = [
         Check.upper("closed form: cost of its closed loop vs Eq. 25",
                     abs(cl.cost - Jstar) / max(abs(Jstar), np.finfo(float).tiny),
@@ -485,6 +488,9 @@ def verify(
             for name in ("clarabel", qp_solver):
                 run("casadi", name, lambda name=name: solve_casadi(st, (name,), qp=qp)[0])
     checks.extend(route_checks)
+    from .means import mean_checks
+
+    checks.extend(mean_checks(problem, sol))
     for other in results[1:]:
         checks.extend(_route_checks(results[0], other, tol))
     return VerifyReport(problem=problem.name or "problem", closed_form_cost=Jstar, closed_form_s=cf_s,
