@@ -13,7 +13,7 @@ import numpy as np
 
 from ..exceptions import InfeasibleError, SolverError
 
-__all__ = ["EXIT_INFEASIBLE", "EXIT_FAILED", "solve_or_exit", "run_solve", "summary",
+__all__ = ["EXIT_INFEASIBLE", "EXIT_FAILED", "solve_or_exit", "run_solve", "verify_or_exit", "summary",
            "steps_text"]
 
 EXIT_INFEASIBLE = 3
@@ -64,6 +64,22 @@ def run_solve(args, problem) -> int:
     else:
         print(summary(problem, sol, args.file))
     return 0
+
+
+def verify_or_exit(args, problem) -> int:
+    """``lqgf verify`` on a constrained file: 0 all PASS, 1 a FAIL, 3 infeasible."""
+    from ..verify.constrained import verify_constrained
+    from ._common import print_json
+
+    try:
+        report = verify_constrained(problem, args.backend, progress=not args.json)
+    except InfeasibleError as exc:
+        return _fail(str(exc), EXIT_INFEASIBLE)
+    if args.json:
+        print_json(report.to_json())
+    else:
+        print(report.table())
+    return 0 if report.passed else 1
 
 
 def summary(problem, sol, source: str = "") -> str:

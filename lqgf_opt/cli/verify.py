@@ -38,6 +38,11 @@ def run(args) -> int:
     from lqgf_opt.verify import crosscheck
 
     problem = read_problem(args.file)
+    if problem.constrained:
+        # constraints: the routes of the constrained program, exact probabilities (verify/constrained.py)
+        from lqgf_opt.cli.constrained import verify_or_exit
+
+        return verify_or_exit(args, problem)
     report = crosscheck.verify(problem, args.backend, qp_solver=args.qp_solver)
     if args.json:
         print_json(report.to_json())
