@@ -82,6 +82,142 @@ def verify_or_exit(args, problem) -> int:
     return 0 if report.passed else 1
 
 
+def _policies(problem, names, sol_c=None):
+    """Runnable policies by name: the closed form's (about the mean trajectory) and ``constrained``."""
+    from ..closed_form.solver import solve as solve_closed
+    from ..simulation.mean_shift import MeanShifted
+    from ..simulation.policies import make_policy
+
+    ref = solve_closed(problem.unconstrained())
+    zero = solve_closed(problem.unconstrained().with_system(problem.system.with_means()))
+    out = {}
+    for name in names:
+        if name == "constrained":
+            if sol_c is None:
+                raise ValueError("constrained policy without a constrained solution")
+            out[name] = sol_c.policy()
+        elif name == "optimal":
+            out[name] = ref.controller()
+        else:
+            out[name] = MeanShifted(make_policy(name, zero), problem.system, ref.x_mean, ref.u_mean)
+    return ref, out
+
+
+def run_evaluate(args, problem) -> int:
+    """Exact cost, violation probabilities and budget values of every linear policy."""
+    from ..simulation.policies import default_policy_names
+    from ..simulation.violations import exact_constraint_values
+    from ._common import print_json
+
+    sol_c = None
+    names = list(args.policy) if args.policy else default_policy_names(problem.forecast)
+    if problem.constrained:
+        sol_c, code = solve_or_exit(problem)
+        if sol_c is None:
+            return code
+        if "constrained" not in names:
+            names = ["constrained"] + names
+    ref, pols = _policies(problem, names, sol_c)
+    reports = {n: exact_constraint_values(p, problem, name=n) for n, p in pols.items()}
+    if args.json:
+        print_json({"J_star": ref.cost.total, "policies": {n: r.as_dict() for n, r in reports.items()}})
+        return 0
+    lines = [f"lqgf evaluate: {problem.name or args.file}  (exact, from each policy's Gaussian closed "
+             f"loop; J* = {ref.cost.total:.10g} without constraints)"]
+    if problem.system.has_means:
+        lines.append("  known means: every closed-form law runs about the optimal mean trajectory")
+    lines.append(f"  {'policy':<16s}{'cost':>16s}{'cost - J*':>14s}  constraints")
+    for n, r in reports.items():
+        worst = []
+        for v in r.values:
+            c = v.constraint
+            if c.type == "chance":
+                worst.append(f"{max(v.probability):.3g}/{c.risk:g}")
+            else:
+                worst.append(f"{v.value:.4g}/{c.budget:g}")
+        ok = "" if not r.values else ("  all satisfied" if r.satisfied else "  VIOLATED")
+        lines.append(f"  {n:<16s}{r.cost:>16.8g}{r.cost - ref.cost.total:>14.6g}  "
+                     + ", ".join(worst) + ok)
+    if problem.constraints:
+        lines.append("  (per constraint: worst exact violation probability / risk, or budget value / budget)")
+    print("\n".join(lines))
+    return 0
+
+
+def run_simulate(args, problem) -> int:
+    """Monte Carlo of one policy: cost and, per chance constraint and step, the violation frequency."""
+    from ..simulation.constraint_mc import simulate_constraints
+    from ..simulation.violations import exact_constraint_values
+    from ._common import print_json
+
+    sol_c = None
+    name = args.policy if args.policy != "optimal" or not problem.constrained else "constrained"
+    if name == "constrained":
+        sol_c, code = solve_or_exit(problem)
+        if sol_c is None:
+            return code
+    ref, pols = _policies(problem, [name], sol_c)
+    pol = pols[name]
+    exact = exact_constraint_values(pol, problem, name=name)
+    bar = None
+    if not args.no_progress and sys.stderr.isatty():
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=args.samples, desc=f"simulate {name}", unit="traj", file=sys.stderr)
+        except ImportError:
+            bar = None
+    mc = simulate_constraints(pol, problem, args.samples, seed=args.seed, name=name,
+                              progress=None if bar is None else bar.update)
+    if bar is not None:
+        bar.close()
+    cons = []
+    for i, (c, vals) in enumerate(zip(problem.constraints, exact.values)):
+        d = {"index": c.index, "type": c.type, "signal": c.signal, "steps": list(c.steps)}
+        if c.origin is not None:
+            d["box"] = dict(c.origin)
+        if c.type == "chance":
+            lo, hi = mc.interval(i)
+            d.update(risk=c.risk, frequency=mc.frequency(i).tolist(), interval_low=lo.tolist(),
+                     interval_high=hi.tolist(), probability=vals.probability.tolist(),
+                     covered=bool(np.all((vals.probability >= lo) & (vals.probability <= hi))))
+        else:
+            d.update(budget=c.budget, value_mc=mc.budget_mean[i], halfwidth=mc.budget_halfwidth[i],
+                     value=vals.value)
+        cons.append(d)
+    out = {"policy": name, "samples": mc.samples, "seed": mc.seed,
+           "cost": {"mean": mc.cost_mean, "halfwidth_95": mc.cost_halfwidth, "exact": exact.cost,
+                    "J_star": ref.cost.total},
+           "interval": "Wilson 95% score interval per step", "constraints": cons}
+    if args.json:
+        print_json(out)
+        return 0
+    lines = [f"lqgf simulate: {problem.name or args.file}, policy {name}, {mc.samples} trajectories, "
+             f"seed {mc.seed}",
+             f"  cost: Monte Carlo {mc.cost_mean:.8g} +- {mc.cost_halfwidth:.3g} (95%), exact "
+             f"{exact.cost:.8g}, J* without constraints {ref.cost.total:.8g}"]
+    from ..constrained import describe_constraint
+
+    for c, d in zip(problem.constraints, cons):
+        lines.append(f"  {describe_constraint(c)}")
+        if c.type == "chance":
+            lines.append(f"    {'step':>6s}{'frequency':>12s}{'95% interval (Wilson)':>26s}{'exact':>12s}")
+            order = np.argsort(d["probability"])[::-1]
+            shown = sorted(order[: min(8, len(order))].tolist())
+            for k in shown:
+                lines.append(f"    {c.steps[k]:>6d}{d['frequency'][k]:>12.5f}   [{d['interval_low'][k]:.5f}, "
+                             f"{d['interval_high'][k]:.5f}]{d['probability'][k]:>12.5f}")
+            if len(order) > len(shown):
+                lines.append(f"    ({len(shown)} steps with the largest exact probability of "
+                             f"{len(order)}; --json has all)")
+            lines.append(f"    exact inside the interval at {sum((np.array(d['probability']) >= np.array(d['interval_low'])) & (np.array(d['probability']) <= np.array(d['interval_high'])))} of {len(order)} steps")
+        else:
+            lines.append(f"    Monte Carlo {d['value_mc']:.6g} +- {d['halfwidth']:.3g}, exact {d['value']:.6g}, "
+                         f"budget {c.budget:g}")
+    print("\n".join(lines))
+    return 0
+
+
 def summary(problem, sol, source: str = "") -> str:
     from ..constrained import describe_constraint
 

@@ -42,6 +42,11 @@ def register(sub) -> None:
 
 def run(args) -> int:
     problem = read_problem(args.file)
+    if not problem.stationary and (problem.constrained or problem.system.has_means):
+        # constraints or known means: exact values and Monte Carlo from each policy's affine closed loop
+        from . import constrained
+
+        return constrained.run_simulate(args, problem)
     if problem.stationary:
         return stationary.run_simulate(args, problem)
     sol = solve(problem)

@@ -30,7 +30,7 @@ from ..model.forecast import Forecast
 from ..model.system import LQGSystem
 from .policies import reveal_schedule_of
 
-__all__ = ["AffineClosedLoop", "PrimitiveColumns", "primitive_columns", "run_impulses",
+__all__ = ["AffineClosedLoop", "PrimitiveColumns", "primitive_columns", "drive", "run_impulses",
            "affine_closed_loop", "AFFINE_RTOL"]
 
 #: Largest relative deviation of the random check loop from ``xbar + Phi zeta``
@@ -94,6 +94,69 @@ def primitive_columns(system: LQGSystem, forecast: Forecast) -> PrimitiveColumns
     return PrimitiveColumns(Z=col, x0=x0, x0_cols=x0_cols, unforecast=unf, noise=noi, portions=por)
 
 
+def drive(
+    policy: Any,
+    system: LQGSystem,
+    forecast: Forecast,
+    cols: PrimitiveColumns,
+    zeta: np.ndarray,
+    visit: Callable[[str, int, np.ndarray], None],
+    *,
+    offset: bool = True,
+    name: str = "policy",
+) -> None:
+    """Run ``policy`` on ``B`` loops whose primitives are ``zeta`` (B, Z).
+
+    Every loop starts from ``x0_mean + X^{1/2} zeta_x0`` (without the mean if
+    not ``offset``); ``visit("x", t, x_t (B, n))`` and ``visit("u", t, u_t (B, m))``
+    are called in time order.
+    """
+    T, n = system.T, system.n
+    B = zeta.shape[0]
+
+    def inject(G: np.ndarray, sl: slice) -> np.ndarray:
+        if sl.stop == sl.start:
+            return np.zeros((B, G.shape[0]))
+        return zeta[:, sl] @ G.T
+
+    sched = reveal_schedule_of(policy, forecast, name)
+    by_tau: dict[int, list[int]] = {}
+    for j, s in enumerate(sched.tolist()):
+        by_tau.setdefault(int(s), []).append(j)
+    by_t: dict[int, list[int]] = {}
+    for j, t in enumerate(forecast.t.tolist()):
+        by_t.setdefault(int(t), []).append(j)
+    portion_val: dict[int, np.ndarray] = {}
+
+    def portion(j: int) -> np.ndarray:
+        if j not in portion_val:
+            sl, G = cols.portions[j]
+            portion_val[j] = inject(G, sl)
+        return portion_val[j]
+
+    x = inject(cols.x0, cols.x0_cols)
+    wbar = system.w_mean if offset else np.zeros_like(system.w_mean)
+    if offset:
+        x = x + system.x0_mean
+    policy.reset(B)
+    for t in range(T):
+        visit("x", t, x)
+        sl, G = cols.noise[t]
+        y = x @ system.C[t].T + inject(G, sl)
+        revealed: dict[int, np.ndarray] = {}
+        for j in by_tau.get(t, []):
+            i = int(forecast.t[j])
+            revealed[i] = revealed[i] + portion(j) if i in revealed else portion(j).copy()
+        u = np.asarray(policy.step(y, revealed), dtype=float)
+        visit("u", t, u)
+        sl, G = cols.unforecast[t]
+        x = x @ system.A[t].T + u @ system.B[t].T + wbar[t] + inject(G, sl)
+        for j in by_t.get(t, []):
+            x = x + portion(j)
+            portion_val.pop(j, None)
+    visit("x", T, x)
+
+
 def run_impulses(
     policy: Any,
     system: LQGSystem,
@@ -130,42 +193,18 @@ def run_impulses(
         The policy is not affine (the check loop departs from ``mean + Phi
         zeta`` by more than :data:`AFFINE_RTOL` relative).
     """
-    T, n = system.T, system.n
     cols = primitive_columns(system, forecast)
     Z = cols.Z
-    B = Z + 2                       # mean, Z impulses, one random check loop
     rng = np.random.default_rng(seed)
-    zeta = rng.standard_normal(Z)
+    check = rng.standard_normal(Z)
+    # loop 0: all primitives zero; loop 1 + c: column c at one; last: a random check loop
+    zeta = np.concatenate([np.zeros((1, Z)), np.eye(Z), check[None, :]])
 
-    def inject(G: np.ndarray, sl: slice) -> np.ndarray:
-        """(B, d): the primitive's value in every loop."""
-        out = np.zeros((B, G.shape[0]))
-        r = sl.stop - sl.start
-        if r:
-            out[1 + sl.start: 1 + sl.stop] = G.T
-            out[-1] = G @ zeta[sl]
-        return out
-
-    sched = reveal_schedule_of(policy, forecast, name)
-    by_tau: dict[int, list[int]] = {}
-    for j, s in enumerate(sched.tolist()):
-        by_tau.setdefault(int(s), []).append(j)
-    by_t: dict[int, list[int]] = {}
-    for j, t in enumerate(forecast.t.tolist()):
-        by_t.setdefault(int(t), []).append(j)
-    portion_val = {}
-
-    def portion(j: int) -> np.ndarray:
-        if j not in portion_val:
-            sl, G = cols.portions[j]
-            portion_val[j] = inject(G, sl)
-        return portion_val[j]
-
-    def split(vals: np.ndarray, signal: str, t: int) -> None:
+    def split(signal: str, t: int, vals: np.ndarray) -> None:
         mean = vals[0]
         Phi = (vals[1:-1] - mean).T
-        pred = mean + Phi @ zeta
-        scale = max(float(np.max(np.abs(vals[:-1]))), float(np.max(np.abs(vals[-1]))), 1e-300)
+        pred = mean + Phi @ check
+        scale = max(float(np.max(np.abs(vals))), 1e-300)
         dev = float(np.max(np.abs(vals[-1] - pred)))
         if dev > AFFINE_RTOL * scale * max(1.0, np.sqrt(Z)):
             raise ValidationError(
@@ -175,25 +214,7 @@ def run_impulses(
             )
         visit(signal, t, mean, Phi)
 
-    x = np.zeros((B, n)) + system.x0_mean
-    x = x + inject(cols.x0, cols.x0_cols)
-    policy.reset(B)
-    for t in range(T):
-        split(x, "x", t)
-        sl, G = cols.noise[t]
-        y = x @ system.C[t].T + inject(G, sl)
-        revealed: dict[int, np.ndarray] = {}
-        for j in by_tau.get(t, []):
-            i = int(forecast.t[j])
-            revealed[i] = revealed[i] + portion(j) if i in revealed else portion(j).copy()
-        u = np.asarray(policy.step(y, revealed), dtype=float)
-        split(u, "u", t)
-        sl, G = cols.unforecast[t]
-        x = x @ system.A[t].T + u @ system.B[t].T + system.w_mean[t] + inject(G, sl)
-        for j in by_t.get(t, []):
-            x = x + portion(j)
-            portion_val.pop(j, None)
-    split(x, "x", T)
+    drive(policy, system, forecast, cols, zeta, split, name=name)
     return cols
 
 
