@@ -51,7 +51,7 @@ def test_verify_exits_nonzero_on_a_wrong_closed_form(capsys, monkeypatch):
     monkeypatch.setattr(cc, "solve", wrong_solve)   # the Python-level hook
     assert main(["verify", SCALAR, "--backend", "cvxpy"]) == 1
     out = capsys.readouterr().out
-    assert "FAIL  law: cvxpy/clarabel" in out and "CHECK(S) FAILED" in out
+    assert "FAIL  law: cvxpy/clarabel" in out and "\nFAIL: " in out
     assert main(["verify", SCALAR, "--backend", "cvxpy", "--json"]) == 1
     obj = json.loads(capsys.readouterr().out)
     assert obj["passed"] is False
@@ -64,8 +64,8 @@ def test_verify_bad_input_exits_2(capsys, tmp_path):
     assert main(["verify", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("lqgf: error: ") and "Traceback" not in err
-    with pytest.raises(SystemExit):
-        main(["verify", SCALAR, "--backend", "mosek"])
+    assert main(["verify", SCALAR, "--backend", "mosek"]) == 2
+    assert "backend" in capsys.readouterr().err
 
 
 def test_verify_missing_dependency_exits_2(capsys, monkeypatch):

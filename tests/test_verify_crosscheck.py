@@ -17,7 +17,7 @@ from lqgf_opt.verify import crosscheck
 
 
 def _assert_passed(rep):
-    assert rep.passed, "\n" + rep.table()
+    assert rep.passed and rep.exit_status == 0, "\n" + rep.table()
     labels = {p.label for p in rep.programs}
     return labels
 
@@ -85,7 +85,12 @@ def test_badly_scaled_weights(qs, rs):
     s = prob.system
     scaled = LQGSystem.create(s.A, s.B, s.C, qs * s.Q[:-1], rs * s.R, 1e-3 * s.X, 1e2 * s.V,
                               horizon=s.T, QT=qs * s.QT)
-    _assert_passed(verify(Problem(scaled, prob.forecast, "scaled"), "all"))
+    rep = verify(Problem(scaled, prob.forecast, "scaled"), "all")
+    # PIQP may stop at its iteration limit on the classical program of the 1e8-ratio
+    # case: an honest solver failure (exit 3), never a FAIL of the closed form
+    assert rep.verdict in ("verified", "solver"), "\n" + rep.table()
+    assert all(c.name.startswith("status: ") or c.value is None for c in rep.failures), "\n" + rep.table()
+    assert "cvxpy/clarabel" in rep.attribution.consensus
 
 
 def test_singular_X_zero_portion_and_perfect_preview():
@@ -126,7 +131,8 @@ def test_perturbed_feedback_gain_fails(small):
     assert _failed(rep, "law: ")           # the law differs from the optimum ...
     assert not _failed(rep, "cost: ")      # ... though J* itself was not touched, and
     assert not _failed(rep, "closed form: cost")  # the loop's cost moves only to 2nd order
-    assert "FAIL" in rep.table() and "CHECK(S) FAILED" in rep.table()
+    assert "FAIL  law: " in rep.table() and "\nFAIL: " in rep.table()
+    assert rep.verdict == "closed form" and rep.exit_status == 1
     K[3] = sol.K[3] * 1.01                 # a larger error shows in the cost as well
     rep = verify(prob, "cvxpy", solution=replace(sol, K=K))
     assert _failed(rep, "closed form: cost of its closed loop")
@@ -154,7 +160,7 @@ def test_perturbed_cost_fails(small):
     prob, sol = small
     cost = replace(sol.cost, total=sol.cost.total * (1.0 + 1e-7))
     rep = verify(prob, "cvxpy", solution=replace(sol, cost=cost))
-    assert [c.name for c in _failed(rep, "cost: ")] == ["cost: cvxpy/clarabel |J - J*| / J*"]
+    assert [c.name for c in _failed(rep, "cost: ")] == ["cost: cvxpy/clarabel |J - J*|"]
     assert _failed(rep, "closed form: cost")
 
 

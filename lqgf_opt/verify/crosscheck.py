@@ -1,321 +1,190 @@
-"""Cross-check of the closed form (Theorem 3.1, Eqs. 20, 21, 25) against the stacked program.
+"""Cross-check of the closed form (Theorem 3.1, Eqs. 12, 20, 21, 25) against the stacked program.
 
-:func:`verify` solves the stacked program (CVXPY + Clarabel; CasADi +
-Clarabel; CasADi + a bundled QP solver), propagates the closed loop of the
-closed-form controller over the same standard-normal columns, and compares:
+:func:`verify` solves the stacked program on every selected route
+(``backend/solver``: CVXPY + Clarabel, CasADi + Clarabel, CasADi + a
+bundled QP solver), drives the real controllers with the impulse of every
+column, and compares.  The checks, by family (the tolerance names of
+:data:`lqgf_opt.verify.tolerances.TOLERANCES` in brackets):
 
-=====================================  =====================================  =========
-check (name prefix)                    value                                  tolerance
-=====================================  =====================================  =========
-``cost:``                              |J_program - J*| / J*                  <= 1e-8
-``law:`` ... all steps                 ||dPhi_u||_F / ||Phi_u||_F             <= 1e-6
-``law:`` ... worst step                max_t ||dPhi_u,t||_F / ||Phi_u,t||_F   <= 1e-6
-``N0:`` ... worst portion              ||dN0||_F / ||N0||_F                   <= 1e-6
-``P:`` ... worst step                  ||dP_t||_F / ||P_t||_F                 <= 1e-6
-``N0:`` ... portion columns vs probe   ||N0_zeta - G' N0 G||_F / ||.||_F      <= 1e-6
-``ordering:`` P_(t+1) - N0 >= 0        min eig(P_(t+1) - N0) / ||P_(t+1)||_2  >= -1e-9
-``ordering:`` N0(tau) - N0(tau-1)      min eig(N0(tau) - N0(tau')) / ||P||_2  >= -1e-9
-=====================================  =====================================  =========
+closed form against itself (scope "closed form")
+    ``closed form: cost of its closed loop vs Eq. 25`` [closed_loop],
+    ``closed form: N0 of its closed loop vs Eq. 20`` [closed_loop],
+    ``closed form: value decomposition identities`` [value],
+    ``controller: OnlineController vs closed loop`` [controller],
+    ``controller: simulate's LinearPolicy vs closed loop`` [controller],
+    ``forecast: ...`` invariants of the forecast model [forecast]
+    (:mod:`lqgf_opt.verify.forecast_check`).
+each route against the closed form (scope "route")
+    ``status: R``, ``cost: R |J - J*|`` [cost],
+    ``law: R u-responses, all steps`` and ``..., worst step`` [law]: the
+    program's optimal u-responses against the OnlineController's,
+    ``N0: R worst portion vs Eq. 20`` [N0],
+    ``N0: R portion columns vs probe`` [N0] (the program against itself),
+    ``P: R worst step vs Riccati`` [P],
+    ``ordering: R P_(t+1) - N0 >= 0`` and ``ordering: R N0(tau) - N0(tau-1)
+    >= 0`` [ordering], in the program's own numbers,
+    ``status: R classical program``, ``classical: R forecast ignored vs
+    Eq. 12`` [classical]: the program solved with the forecast ignored,
+    ``value: R value_control vs tr((P_(t+1) - N0) hat-W)`` and ``value: R
+    value_filter vs the programs`` [value], with the program's own P, N0 and
+    costs.
+program data (scope "program")
+    ``qp data: casadi vs vectorised assembly`` [qp_data].
+routes against each other (scope "pair")
+    ``routes: R2 vs R1, cost``, ``..., u-responses``, ``..., N0`` [cost,
+    law, N0], at twice the tolerance (each route within tol of the truth
+    puts two routes within 2 tol of each other).
 
-J*, N0 and P on the closed-form side are the Solution's own numbers (Eqs. 25,
-20, 5); the law is compared through the closed loop's u-responses.  The
-ordering checks use only the program's numbers.  Two checks of the closed
-form against its own closed loop (cost of the loop = Eq. 25, N0 of the loop =
-Eq. 20), the CasADi QP data against the vectorised assembly, and every
-program route against the first one complete the table.
-
-Relative errors divide by the norm of the closed-form quantity, floored where
-that can vanish: a step's u-response by 1e-3 times the RMS step norm, N0 by
-1e-3 ||P_(t+1)||_F.  The floors only matter when the quantity is at least a
-thousand times smaller than its natural scale.
+Metrics judge an error against the scale of the whole quantity (see
+:mod:`lqgf_opt.verify.checks`); the verdict comes from
+:mod:`lqgf_opt.verify.attribution`.
 """
 
 from __future__ import annotations
 
+import sys
 import time
-from dataclasses import dataclass, field
+from itertools import combinations
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from lqgf_opt.exceptions import SolverError, ValidationError
-from lqgf_opt.model.problem import Problem
 from lqgf_opt.closed_form.solution import Solution
 from lqgf_opt.closed_form.solver import solve
+from lqgf_opt.exceptions import LqgfError, SolverError, ValidationError, missing_dependency
+from lqgf_opt.model.forecast import Forecast
+from lqgf_opt.model.problem import Problem
 from lqgf_opt.stacked import BACKENDS, StackedResult, build_structure
 
+from .attribution import attribute
+from .checks import CLOSED_FORM, PAIR, PROGRAM, ROUTE, Check, law_errors, ratio
 from .closed_loop import ClosedLoopResponses, closed_loop_responses
+from .forecast_check import forecast_checks
+from .policy_check import law_columns, policy_u_responses
+from .report import ProgramRecord, VerifyReport
+from .tolerances import TOLERANCES, merge_tolerances
 
-__all__ = ["TOLERANCES", "Check", "ProgramRecord", "VerifyReport", "verify", "compare"]
+__all__ = ["TOLERANCES", "Check", "ProgramRecord", "VerifyReport", "verify", "compare",
+           "select_routes", "cost_scale", "COST_FLOOR"]
 
-#: Tolerances of the checks (see the module docstring).
-TOLERANCES = {
-    "cost": 1e-8,
-    "law": 1e-6,
-    "N0": 1e-6,
-    "P": 1e-6,
-    "ordering": -1e-9,
-    # the closed form against its own closed loop: both exact up to round-off
-    "closed_loop_cost": 1e-9,
-    "closed_loop_N0": 1e-6,
-    # CasADi's QP data against the vectorised assembly: same products of the
-    # same numbers, so equal up to round-off
-    "qp_data": 1e-12,
-    # program routes against each other: the same QP data solved to <= 1e-12
-    # residuals; observed differences are <= 1e-11, far below the closed-form
-    # tolerances, which these leave room under
-    "route_cost": 1e-9,
-    "route_law": 1e-7,
-}
+#: Fraction of the cost scale S (sum of |terms| of Eq. 25) below which a cost
+#: is judged absolutely: J* itself carries round-off ~1e-16 S, so a J* below
+#: 1e-8 S cannot be checked to the cost tolerance relative to itself.
+COST_FLOOR = 1e-8
 
-_STEP_FLOOR = 1e-3
-_N0_FLOOR = 1e-3
+#: Solvers of each backend (the bundled CasADi QP plugins are added lazily).
+_CVXPY_SOLVERS = ("clarabel",)
 
 
-@dataclass(frozen=True)
-class Check:
-    """One line of the verification table.
+# ---------------------------------------------------------------------- scales
+def _tr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("tij,tji->t", a, b)
 
-    Attributes
+
+def cost_scale(sol: Solution) -> float:
+    """S: the sum of the absolute values of every trace term of Eq. 25 (and Eq. 12).
+
+    Parameters
     ----------
-    name : str
-    value : float or None
-        The measured number (None when it cannot be computed, e.g. a failed solve).
-    tolerance : float
-        Upper bound (``bound="upper"``) or lower bound (``bound="lower"``).
-    passed : bool
-    bound : {"upper", "lower"}
-    detail : str
-        Where the worst case is, or why the check failed.
+    sol : Solution
+
+    Returns
+    -------
+    float
+        Zero only when every term is zero (then J* = 0 exactly and costs are
+        compared absolutely).
     """
-
-    name: str
-    value: float | None
-    tolerance: float
-    passed: bool
-    bound: str = "upper"
-    detail: str = ""
-
-    @staticmethod
-    def upper(name: str, value: float | None, tol: float, detail: str = "") -> "Check":
-        ok = value is not None and bool(np.isfinite(value)) and value <= tol
-        return Check(name, _num(value), tol, ok, "upper", detail)
-
-    @staticmethod
-    def lower(name: str, value: float | None, tol: float, detail: str = "") -> "Check":
-        ok = value is not None and bool(np.isfinite(value)) and value >= tol
-        return Check(name, _num(value), tol, ok, "lower", detail)
-
-    def line(self) -> str:
-        flag = "PASS" if self.passed else "FAIL"
-        val = "        n/a" if self.value is None else f"{self.value:11.3e}"
-        op = "<=" if self.bound == "upper" else ">="
-        tail = f"  {self.detail}" if self.detail else ""
-        return f"{flag}  {self.name:<60s} {val} {op} {self.tolerance:8.1e}{tail}"
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "value": self.value, "tolerance": self.tolerance,
-                "passed": bool(self.passed), "bound": self.bound, "detail": self.detail}
+    s, fc = sol.system, sol.forecast
+    P = np.asarray(sol.P)
+    A = np.asarray(s.A)
+    terms = [abs(float(np.trace(P[0] @ s.X)))]
+    if fc.K:
+        terms.append(float(np.abs(_tr(np.asarray(sol.N0), np.asarray(fc.cov))).sum()))
+    for Sig in (np.asarray(sol.Sigma), np.asarray(sol.Sigma_classical)):
+        terms.append(float(np.abs(_tr(np.asarray(s.Q), Sig)).sum()))
+        terms.append(float(np.abs(_tr(P, Sig)).sum()))
+        terms.append(float(np.abs(_tr(P[1:], A @ Sig[:-1] @ np.swapaxes(A, 1, 2))).sum()))
+    terms.append(float(np.abs(_tr(P[1:], np.asarray(fc.total))).sum()))
+    return float(sum(terms))
 
 
-@dataclass(frozen=True)
-class ProgramRecord:
-    """One program route of a verification run.
-
-    Attributes
-    ----------
-    backend, solver : str
-    cost : float or None
-        J of the program (None if the solve failed).
-    status : str
-        The solver's status, or ``"failed: <message>"``.
-    build_s, solve_s : float or None
-    iterations : int or None
-    residuals : dict
-    size : dict
-        Unknowns, equalities, nonzeros of A_eq, columns.
-    attempts : list of str
-        Status of every solver attempt (the last one is the reported status).
-    """
-
-    backend: str
-    solver: str
-    cost: float | None
-    status: str
-    build_s: float | None = None
-    solve_s: float | None = None
-    iterations: int | None = None
-    residuals: dict = field(default_factory=dict)
-    size: dict = field(default_factory=dict)
-    attempts: list = field(default_factory=list)
-
-    @property
-    def label(self) -> str:
-        return f"{self.backend}/{self.solver}"
-
-    @staticmethod
-    def of(res: StackedResult) -> "ProgramRecord":
-        rec = res.record()
-        return ProgramRecord(backend=rec["backend"], solver=rec["solver"], cost=rec["cost"],
-                             status=rec["status"], build_s=rec["build_s"], solve_s=rec["solve_s"],
-                             iterations=rec["iterations"], residuals=rec["residuals"], size=rec["size"],
-                             attempts=rec["attempts"])
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"backend": self.backend, "solver": self.solver, "cost": _num(self.cost),
-                "status": self.status, "build_s": _num(self.build_s), "solve_s": _num(self.solve_s),
-                "iterations": self.iterations, "residuals": dict(self.residuals), "size": dict(self.size),
-                "attempts": list(self.attempts)}
-
-
-def _num(v: float | None) -> float | None:
-    if v is None:
-        return None
-    v = float(v)
-    return v if np.isfinite(v) else None
-
-
-@dataclass(frozen=True, eq=False)
-class VerifyReport:
-    """Outcome of :func:`verify`.
-
-    Attributes
-    ----------
-    problem : str
-        Problem name.
-    closed_form_cost : float
-        J* from Eq. 25 (the Solution's ``cost.total``).
-    closed_form_s : float
-        Seconds of the closed-form solve.
-    programs : list of ProgramRecord
-        One record per program route (a failed route has ``cost=None`` and
-        its status).
-    checks : list of Check
-    results : list of StackedResult
-        The successful program solves (not part of the JSON).
-    """
-
-    problem: str
-    closed_form_cost: float
-    closed_form_s: float
-    programs: list
-    checks: list
-    results: list = field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        """True when every check passed (and there is at least one program)."""
-        return bool(self.checks) and all(c.passed for c in self.checks)
-
-    @property
-    def failures(self) -> list[Check]:
-        return [c for c in self.checks if not c.passed]
-
-    def to_json(self) -> dict[str, Any]:
-        """The object printed by ``lqgf verify --json``."""
-        return {
-            "problem": self.problem,
-            "passed": self.passed,
-            "closed_form_cost": _num(self.closed_form_cost),
-            "closed_form_s": _num(self.closed_form_s),
-            "programs": [p.as_dict() for p in self.programs],
-            "checks": [c.as_dict() for c in self.checks],
-        }
-
-    def table(self) -> str:
-        """Human-readable report: programs, then one PASS/FAIL line per check."""
-        lines = [f"lqgf verify: {self.problem}",
-                 f"  closed form (Eq. 25): J* = {self.closed_form_cost:.12g}"
-                 f"  ({self.closed_form_s * 1e3:.1f} ms)", ""]
-        lines.append(f"  {'program':<18s}{'status':<12s}{'J':>20s}{'build s':>10s}{'solve s':>10s}"
-                     f"{'primal res':>12s}{'stat. res':>12s}")
-        for p in self.programs:
-            res = p.residuals or {}
-            cost = "" if p.cost is None else f"{p.cost:.12g}"
-            lines.append(
-                f"  {p.label:<18s}{str(p.status)[:11]:<12s}{cost:>20s}"
-                f"{_fmt(p.build_s, '.2f'):>10s}{_fmt(p.solve_s, '.2f'):>10s}"
-                f"{_fmt(res.get('primal'), '.1e'):>12s}{_fmt(res.get('stationarity'), '.1e'):>12s}"
-            )
-        lines.append("")
-        lines.extend(c.line() for c in self.checks)
-        nfail = len(self.failures)
-        lines.append("")
-        lines.append("ALL CHECKS PASSED" if self.passed else
-                     f"{nfail} CHECK(S) FAILED: the closed form and the program disagree")
-        return "\n".join(lines)
-
-
-def _fmt(v, spec: str) -> str:
-    return "" if v is None else format(v, spec)
-
-
-# ---------------------------------------------------------------------- comparisons
-def _rel(a: np.ndarray, b: np.ndarray, floor: float = 0.0) -> float:
-    den = max(float(np.linalg.norm(b)), floor, np.finfo(float).tiny)
-    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / den)
-
-
-def _law_checks(label: str, Phi: np.ndarray, ref: np.ndarray, tol: float) -> list[Check]:
-    T = ref.shape[0]
-    total = _rel(Phi, ref)
-    rms = float(np.linalg.norm(ref)) / np.sqrt(max(T, 1))
-    per = np.array([_rel(Phi[t], ref[t], _STEP_FLOOR * rms) for t in range(T)])
-    worst = int(np.argmax(per)) if per.size else 0
-    return [
-        Check.upper(f"law: {label} u-responses, all steps", total, tol),
-        Check.upper(f"law: {label} u-responses, worst step",
-                    float(per.max()) if per.size else 0.0, tol, f"t={worst}"),
-    ]
+def _cost_err(J: float, ref: float, S: float) -> float:
+    return ratio(abs(float(J) - float(ref)), max(abs(float(ref)), COST_FLOOR * S))
 
 
 def _portion_label(fc, j: int) -> str:
     return f"(t={int(fc.t[j])}, tau={int(fc.tau[j])})"
 
 
-def _n0_check(name: str, N0: np.ndarray | None, ref: np.ndarray, P: np.ndarray, fc, tol: float) -> Check:
+def _n0_err(N0: np.ndarray | None, ref: np.ndarray, P: np.ndarray, fc) -> tuple[float | None, str]:
+    """Worst ||N0_j - ref_j||_F / ||P_(t_j+1)||_F over the portions."""
     if fc.K == 0:
-        return Check.upper(name, 0.0, tol, "no portions declared")
+        return 0.0, "no portions declared"
     if N0 is None:
-        return Check.upper(name, None, tol, "no N0 from this side")
+        return None, "no N0 from this side"
     if np.shape(N0) != np.shape(ref):
-        return Check.upper(name, None, tol, f"{len(ref)} N0 matrices for {fc.K} declared portions")
-    floors = _N0_FLOOR * np.linalg.norm(P[fc.t + 1], axis=(1, 2))
-    errs = np.array([_rel(N0[j], ref[j], floors[j]) for j in range(fc.K)])
+        return None, f"{len(N0)} N0 matrices for {fc.K} declared portions"
+    scales = np.linalg.norm(np.asarray(P)[fc.t + 1], axis=(1, 2))
+    errs = np.array([ratio(np.linalg.norm(N0[j] - ref[j]), scales[j]) for j in range(fc.K)])
     j = int(np.argmax(errs))
-    return Check.upper(name, float(errs[j]), tol, _portion_label(fc, j))
+    return float(errs[j]), _portion_label(fc, j)
+
+
+def _p_err(P: np.ndarray | None, ref: np.ndarray) -> tuple[float | None, str]:
+    """max_t ||P_t - ref_t||_F / max_t ||ref_t||_F."""
+    if P is None:
+        return None, "needs probes"
+    if np.shape(P) != np.shape(ref):
+        return None, f"shape {np.shape(P)} vs {np.shape(ref)}"
+    diff = np.linalg.norm(np.asarray(P) - np.asarray(ref), axis=(1, 2))
+    t = int(np.argmax(diff))
+    return ratio(float(diff[t]), float(np.max(np.linalg.norm(ref, axis=(1, 2))))), f"t={t}"
+
+
+# ---------------------------------------------------------------------- per route
+def _program_law(res: StackedResult, cols: np.ndarray) -> np.ndarray:
+    cache = res.stats.setdefault("_law_cache", {}) if isinstance(res.stats, dict) else {}
+    key = (id(res.z), cols.size)
+    if key not in cache:
+        cache[key] = res.structure.responses(res.z)[1][:, :, cols]
+    return cache[key]
 
 
 def _ordering_checks(label: str, res: StackedResult, tol: float) -> list[Check]:
     fc = res.structure.forecast
     name1 = f"ordering: {label} P_(t+1) - N0 >= 0"
     name2 = f"ordering: {label} N0(tau) - N0(tau-1) >= 0"
+    kw = dict(scope=ROUTE, routes=(label,))
     if res.P is None or res.N0 is None:
-        return [Check.lower(name1, None, tol, "needs probes"), Check.lower(name2, None, tol, "needs probes")]
+        return [Check.lower(name1, None, tol, "needs probes", **kw), Check.lower(name2, None, tol, "needs probes", **kw)]
     if fc.K == 0:
-        return [Check.lower(name1, 0.0, tol, "no portions declared"),
-                Check.lower(name2, 0.0, tol, "no portions declared")]
+        return [Check.lower(name1, 0.0, tol, "no portions declared", **kw),
+                Check.lower(name2, 0.0, tol, "no portions declared", **kw)]
     P = res.P
     scale = np.linalg.norm(P, ord=2, axis=(1, 2))
-    scale = np.where(scale > 0, scale, 1.0)
+    scale = np.where(scale > 0, scale, 1.0)  # P_(t+1) = 0 forces N0 = 0: absolute
     gap = np.linalg.eigvalsh(P[fc.t + 1] - res.N0)[:, 0] / scale[fc.t + 1]
     j = int(np.argmin(gap))
-    out = [Check.lower(name1, float(gap[j]), tol, _portion_label(fc, j))]
-    # consecutive declared reveal times of the same w_t (sorted by (t, tau))
-    same = np.nonzero(fc.t[1:] == fc.t[:-1])[0]
+    out = [Check.lower(name1, float(gap[j]), tol, _portion_label(fc, j), **kw)]
+    same = np.nonzero(fc.t[1:] == fc.t[:-1])[0]   # consecutive reveal times of one w_t
     if same.size == 0:
-        out.append(Check.lower(name2, 0.0, tol, "no w_t with two portions"))
+        out.append(Check.lower(name2, 0.0, tol, "no w_t with two portions", **kw))
         return out
     later, earlier = same + 1, same
     d = np.linalg.eigvalsh(res.N0[later] - res.N0[earlier])[:, 0] / scale[fc.t[later] + 1]
     i = int(np.argmin(d))
-    detail = (f"t={int(fc.t[later[i]])}, tau={int(fc.tau[later[i]])} vs {int(fc.tau[earlier[i]])}")
-    out.append(Check.lower(name2, float(d[i]), tol, detail))
+    detail = f"t={int(fc.t[later[i]])}, tau={int(fc.tau[later[i]])} vs {int(fc.tau[earlier[i]])}"
+    out.append(Check.lower(name2, float(d[i]), tol, detail, **kw))
     return out
 
 
 def compare(
-    res: StackedResult, sol: Solution, cl: ClosedLoopResponses, tolerances: dict | None = None
+    res: StackedResult,
+    sol: Solution,
+    law_ref: np.ndarray | ClosedLoopResponses,
+    tolerances: dict | None = None,
+    *,
+    scale: float | None = None,
 ) -> list[Check]:
     """Checks of one program solve against the closed form.
 
@@ -325,77 +194,256 @@ def compare(
         A program solve with probes (for full N0, P and the ordering checks).
     sol : Solution
         The closed-form solution under test.
-    cl : ClosedLoopResponses
-        Its closed loop over ``res.structure``'s columns.
+    law_ref : ndarray, shape (T, m, Zlaw), or ClosedLoopResponses
+        The closed form's u-responses on :func:`~lqgf_opt.verify.policy_check.law_columns`
+        of ``res.structure`` (``verify`` passes the OnlineController's).
     tolerances : dict, optional
         Overrides of :data:`TOLERANCES`.
+    scale : float, optional
+        The cost scale S (default :func:`cost_scale` of ``sol``).
 
     Returns
     -------
     list of Check
+        All of scope ``route`` for ``res.label``.
     """
-    tol = {**TOLERANCES, **(tolerances or {})}
+    tol = merge_tolerances(tolerances)
     label = res.label
-    fc = res.structure.forecast
+    st = res.structure
+    fc = st.forecast
+    cols = law_columns(st)
+    if isinstance(law_ref, ClosedLoopResponses):
+        law_ref = law_ref.Phi_u[:, :, cols]
+    S = cost_scale(sol) if scale is None else float(scale)
+    kw = dict(scope=ROUTE, routes=(label,))
     Jstar = float(sol.cost.total)
-    checks = [Check.upper(f"cost: {label} |J - J*| / J*",
-                          abs(res.cost - Jstar) / max(abs(Jstar), np.finfo(float).tiny),
-                          tol["cost"], f"J = {res.cost:.12g}")]
-    checks += _law_checks(label, res.Phi_u, cl.Phi_u_primitive, tol["law"])
-    checks.append(_n0_check(f"N0: {label} worst portion vs Eq. 20", res.N0, sol.N0, sol.P, fc, tol["N0"]))
-    if res.P is None:
-        checks.append(Check.upper(f"P: {label} worst step vs Riccati", None, tol["P"], "needs probes"))
+    checks = [Check.upper(f"cost: {label} |J - J*|", _cost_err(res.cost, Jstar, S), tol["cost"],
+                          f"J = {res.cost:.12g}", **kw)]
+    total, worst, t = law_errors(_program_law(res, cols), law_ref)
+    checks.append(Check.upper(f"law: {label} u-responses, all steps", total, tol["law"], **kw))
+    checks.append(Check.upper(f"law: {label} u-responses, worst step", worst, tol["law"], f"t={t}", **kw))
+    P_scale = res.P if res.P is not None else sol.P
+    val, detail = _n0_err(res.N0, np.asarray(sol.N0), P_scale, fc)
+    checks.append(Check.upper(f"N0: {label} worst portion vs Eq. 20", val, tol["N0"], detail, **kw))
+    val, detail = _p_err(res.P, np.asarray(sol.P))
+    checks.append(Check.upper(f"P: {label} worst step vs Riccati", val, tol["P"], detail, **kw))
+    name = f"N0: {label} portion columns vs probe"
+    if res.N0 is None:
+        checks.append(Check.upper(name, None, tol["N0"], "needs probes", **kw))
+    elif fc.K == 0:
+        checks.append(Check.upper(name, 0.0, tol["N0"], "no portions declared", **kw))
     else:
-        errs = np.array([_rel(res.P[t], sol.P[t]) for t in range(sol.P.shape[0])])
-        t = int(np.argmax(errs))
-        checks.append(Check.upper(f"P: {label} worst step vs Riccati", float(errs[t]), tol["P"], f"t={t}"))
-    if res.N0 is not None and fc.K:
-        st = res.structure
+        groups = st.groups_of("portion")
+        groups = groups[np.argsort(st.group_ref[groups])]
+        scales = np.linalg.norm(res.P[fc.t + 1], axis=(1, 2))
         errs = []
         for j in range(fc.K):
-            g = st.groups_of("portion")[j]
-            G = st.group_sqrt[g]
-            errs.append(_rel(res.N0_zeta[j], G.T @ res.N0[j] @ G) if G.shape[1] else 0.0)
+            G = st.group_sqrt[groups[j]]
+            gscale = scales[j] * float(np.linalg.norm(G, 2)) ** 2
+            errs.append(ratio(np.linalg.norm(res.N0_zeta[j] - G.T @ res.N0[j] @ G), gscale)
+                        if G.shape[1] else 0.0)
         j = int(np.argmax(errs))
-        checks.append(Check.upper(f"N0: {label} portion columns vs probe", float(errs[j]), tol["N0"],
-                                  _portion_label(fc, j)))
+        checks.append(Check.upper(name, float(errs[j]), tol["N0"], _portion_label(fc, j), **kw))
     checks += _ordering_checks(label, res, tol["ordering"])
     return checks
 
 
-def _route_checks(ref: StackedResult, other: StackedResult, tol: dict) -> list[Check]:
-    name = f"routes: {other.label} vs {ref.label}"
-    out = [
-        Check.upper(f"{name}, cost", abs(other.cost - ref.cost) / max(abs(ref.cost), np.finfo(float).tiny),
-                    tol["route_cost"]),
-        Check.upper(f"{name}, u-responses", _rel(other.Phi_u, ref.Phi_u), tol["route_law"]),
-    ]
-    if ref.N0 is not None and other.N0 is not None and ref.N0.size:
-        errs = [_rel(a, b) for a, b in zip(other.N0, ref.N0)]
-        out.append(Check.upper(f"{name}, N0", float(max(errs)), tol["route_law"]))
+def _value_checks(res: StackedResult, classical: StackedResult | None, sol: Solution, tol: dict,
+                  S: float, error: str = "") -> list[Check]:
+    """Eq. 12 and the value decomposition, from the program's own numbers."""
+    label = res.label
+    kw = dict(scope=ROUTE, routes=(label,))
+    fc = res.structure.forecast
+    c = sol.cost
+    names = (f"classical: {label} forecast ignored vs Eq. 12",
+             f"value: {label} value_control vs tr((P_(t+1) - N0) hat-W)",
+             f"value: {label} value_filter vs the programs")
+    out = [Check.upper(f"status: {label} classical program", None if classical is None else 0.0, 0.0,
+                       error or "solved", **kw)]
+    if res.P is not None and res.N0 is not None and fc.K:
+        vc = float(np.einsum("kij,kji->", res.P[fc.t + 1] - res.N0, fc.cov))
+    else:
+        vc = 0.0 if fc.K == 0 else None
+    base = max(abs(float(c.total)), COST_FLOOR * S)
+    out.append(Check.upper(names[1], None if vc is None else ratio(abs(vc - c.value_control), base),
+                           tol["value"], "" if vc is None else f"program {vc:.12g}", **kw))
+    if classical is None:
+        out.append(Check.upper(names[0], None, tol["classical"], "the classical program did not solve", **kw))
+        out.append(Check.upper(names[2], None, tol["value"], "the classical program did not solve", **kw))
+        return out
+    out.append(Check.upper(names[0], _cost_err(classical.cost, c.classical, S), tol["classical"],
+                           f"program {classical.cost:.12g}", **kw))
+    vf = None if vc is None else float(classical.cost - res.cost - vc)
+    out.append(Check.upper(names[2], None if vf is None else ratio(abs(vf - c.value_filter), base),
+                           tol["value"], "" if vf is None else f"program {vf:.12g}", **kw))
+    return out[:1] + [out[2], out[1], out[3]]
+
+
+def _pair_checks(a: StackedResult, b: StackedResult, tol: dict, S: float) -> list[Check]:
+    """Route b against route a, at twice the closed-form tolerances."""
+    name = f"routes: {b.label} vs {a.label}"
+    kw = dict(scope=PAIR, routes=(a.label, b.label))
+    cols = law_columns(a.structure)
+    total, _, _ = law_errors(_program_law(b, cols), _program_law(a, cols))
+    out = [Check.upper(f"{name}, cost", _cost_err(b.cost, a.cost, S), 2 * tol["cost"], **kw),
+           Check.upper(f"{name}, u-responses", total, 2 * tol["law"], **kw)]
+    fc = a.structure.forecast
+    val, detail = _n0_err(b.N0, a.N0, a.P, fc) if a.N0 is not None else (None, "needs probes")
+    out.append(Check.upper(f"{name}, N0", val, 2 * tol["N0"], detail, **kw))
     return out
 
 
-# ---------------------------------------------------------------------- driver
-def _as_backends(backends: str | Iterable[str]) -> tuple[str, ...]:
+# ---------------------------------------------------------------------- routes
+def _qp_solver_names() -> list[str]:
+    from lqgf_opt.stacked.casadi_backend import QP_SOLVERS
+
+    return sorted(QP_SOLVERS)
+
+
+def select_routes(backends: str | Iterable[str] = "all",
+                  solvers: str | Iterable[str] | None = None) -> list[tuple[str, str]]:
+    """The (backend, solver) routes of a run.
+
+    Parameters
+    ----------
+    backends : "all" or iterable of {"cvxpy", "casadi"}
+    solvers : "all", iterable of str, or None
+        ``"clarabel"`` and the bundled CasADi QP plugins (``"piqp"``, ...).
+        None: Clarabel and PIQP.  ``"all"``: Clarabel and every bundled plugin.
+
+    Returns
+    -------
+    list of (str, str)
+        Every supported combination, backends first; CVXPY solves only with
+        Clarabel.
+
+    Raises
+    ------
+    ValidationError
+        An unknown or refused name, or no supported combination.
+
+    Examples
+    --------
+    >>> select_routes("cvxpy", None)
+    [('cvxpy', 'clarabel')]
+    """
     if isinstance(backends, str):
         backends = BACKENDS if backends == "all" else (backends,)
-    out = tuple(backends)
-    for b in out:
+    backends = tuple(dict.fromkeys(backends))
+    for b in backends:
         if b not in BACKENDS:
             raise ValidationError(f"backend: must be one of {list(BACKENDS) + ['all']}, found {b!r}")
-    if not out:
+    if not backends:
         raise ValidationError("backend: at least one backend is needed")
-    return out
+    if solvers is None:
+        solvers = ("clarabel", "piqp")
+    elif isinstance(solvers, str):
+        solvers = ("clarabel", *_qp_solver_names()) if solvers == "all" else (solvers,)
+    solvers = tuple(dict.fromkeys(solvers))
+    if not solvers:
+        raise ValidationError("solver: at least one solver is needed")
+    from lqgf_opt.stacked.casadi_backend import check_solver_name
+
+    for s in solvers:
+        if s != "clarabel":
+            check_solver_name(s)
+    routes = [(b, s) for b in backends for s in solvers if b == "casadi" or s in _CVXPY_SOLVERS]
+    if not routes:
+        raise ValidationError(f"solver: backend(s) {list(backends)} cannot solve with {list(solvers)}; "
+                              "cvxpy solves only with clarabel")
+    return routes
+
+
+def _solve_route(backend: str, solver: str, st, qp=None) -> StackedResult:
+    if backend == "cvxpy":
+        from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
+
+        return solve_cvxpy(st)
+    from lqgf_opt.stacked.casadi_backend import solve_casadi
+
+    return solve_casadi(st, (solver,), qp=qp)[0]
+
+
+class _Progress:
+    """A tqdm bar over the stages of a run (stderr), or nothing."""
+
+    def __init__(self, total: int, enabled: bool | None, name: str) -> None:
+        self.bar = None
+        show = sys.stderr.isatty() if enabled is None else bool(enabled)
+        if not show:
+            return
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            if enabled:
+                raise missing_dependency("tqdm", "progress") from None
+            return
+        self.bar = tqdm(total=total, desc=f"verify {name}", unit="stage", file=sys.stderr, leave=False)
+
+    def stage(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=True)
+
+    def done(self) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _independent_total(fc: Forecast) -> np.ndarray:
+    """W_t = tilde-W_t + sum of the portions of w_t, summed here (not by the Forecast)."""
+    out = np.array(fc.unforecast, dtype=float)
+    np.add.at(out, np.asarray(fc.t), np.asarray(fc.cov))
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
+def _closed_form_checks(sol: Solution, cl: ClosedLoopResponses, st, tol: dict, S: float) -> list[Check]:
+    from lqgf_opt.simulation.policies import linear_policy
+
+    fc = sol.forecast
+    Jstar = float(sol.cost.total)
+    cols = law_columns(st)
+    ref = cl.Phi_u[:, :, cols]
+    checks = [Check.upper("closed form: cost of its closed loop vs Eq. 25", _cost_err(cl.cost, Jstar, S),
+                          tol["closed_loop"], f"loop J = {cl.cost:.12g}")]
+    val, detail = _n0_err(cl.N0, np.asarray(sol.N0), sol.P, fc)
+    checks.append(Check.upper("closed form: N0 of its closed loop vs Eq. 20", val, tol["closed_loop"], detail))
+    c = sol.cost
+    base = max(abs(Jstar), abs(float(c.classical)), COST_FLOOR * S)
+    ident = max(abs(c.value - (c.classical - c.total)), abs(c.value - c.value_control - c.value_filter),
+                abs(c.total - c.lqr - c.est))
+    checks.append(Check.upper("closed form: value decomposition identities", ratio(ident, base), tol["value"],
+                              "value = classical - total = value_control + value_filter; total = lqr + est"))
+    law_ref = ref
+    for name, make in (("controller: OnlineController vs closed loop", sol.controller),
+                       ("controller: simulate's LinearPolicy vs closed loop",
+                        lambda: linear_policy("optimal", sol).controller())):
+        try:
+            Phi = policy_u_responses(make(), st)
+        except LqgfError as exc:
+            # a controller that refuses the problem's own impulses is a failure, not a crash
+            checks.append(Check.upper(name, None, tol["controller"], f"the controller raised: {exc}"))
+            continue
+        total, worst, t = law_errors(Phi, ref)
+        checks.append(Check.upper(name, max(total, worst), tol["controller"], f"worst t={t}"))
+        if name.startswith("controller: Online"):
+            law_ref = Phi   # the law checks compare the program with what users deploy
+    checks += forecast_checks(fc, tol["forecast"])
+    return checks, law_ref
 
 
 def verify(
     problem: Problem,
-    backends: str | Sequence[str] = ("cvxpy", "casadi"),
+    backends: str | Sequence[str] = "all",
     *,
-    qp_solver: str = "piqp",
+    solvers: str | Sequence[str] | None = None,
+    qp_solver: str | None = None,
     solution: Solution | None = None,
     tolerances: dict | None = None,
+    progress: bool | None = False,
 ) -> VerifyReport:
     """Cross-check the closed form against the stacked program on one problem.
 
@@ -403,27 +451,30 @@ def verify(
     ----------
     problem : Problem
     backends : "all", "cvxpy", "casadi" or a sequence of them
-        ``"cvxpy"``: CVXPY + Clarabel.  ``"casadi"``: CasADi + Clarabel and
-        CasADi + ``qp_solver``.
-    qp_solver : str
-        Bundled CasADi QP plugin (see
-        :data:`lqgf_opt.stacked.casadi_backend.QP_SOLVERS`).
+    solvers : "all", str or sequence of str, optional
+        ``"clarabel"`` and bundled CasADi QP plugins; default Clarabel and
+        PIQP.  See :func:`select_routes`.
+    qp_solver : str, optional
+        Shorthand for ``solvers=("clarabel", qp_solver)``.
     solution : Solution, optional
         The closed-form solution to check; default ``lqgf_opt.solve(problem)``.
         Pass an altered one to see the checks fail.
     tolerances : dict, optional
-        Overrides of :data:`TOLERANCES`.
+        Overrides of :data:`TOLERANCES` (validated).
+    progress : bool, optional
+        A tqdm bar on stderr naming the stage; None: when stderr is a terminal.
 
     Returns
     -------
     VerifyReport
-        ``report.passed`` is False if any check failed, including a solver
-        that did not reach an optimal status (recorded as a FAIL line).
+        ``report.exit_status``: 0 verified, 1 the closed form fails (or the
+        disagreement cannot be attributed), 3 a solver is inaccurate or
+        failed while the others verify the closed form.
 
     Raises
     ------
     ValidationError
-        Unknown backend or QP solver.
+        Unknown backend, solver or tolerance.
     MissingDependencyError
         A backend's optional dependency is missing.
 
@@ -431,62 +482,79 @@ def verify(
     --------
     >>> from lqgf_opt import load_problem
     >>> rep = verify(load_problem("examples/scalar_R1.json"), "cvxpy")  # doctest: +SKIP
-    >>> rep.passed  # doctest: +SKIP
-    True
+    >>> rep.verdict  # doctest: +SKIP
+    'verified'
     """
-    backends = _as_backends(backends)
-    tol = {**TOLERANCES, **(tolerances or {})}
-    if "casadi" in backends:
-        from lqgf_opt.stacked.casadi_backend import check_solver_name
+    if solvers is None and qp_solver is not None:
+        solvers = ("clarabel", qp_solver)
+    routes = select_routes(backends, solvers)
+    tol = merge_tolerances(tolerances)
+    labels = [f"{b}/{s}" for b, s in routes]
+    casadi = any(b == "casadi" for b, _ in routes)
+    bar = _Progress(3 + 2 * len(routes) + 2 * casadi, progress, problem.name or "problem")
+    try:
+        bar.stage("closed form")
+        t0 = time.perf_counter()
+        sol = solve(problem) if solution is None else solution
+        cf_s = time.perf_counter() - t0
+        st = build_structure(problem, probes=True)
+        system = problem.system
+        st_cl = build_structure(system, Forecast.none(_independent_total(problem.forecast), horizon=system.T))
+        bar.done()
+        bar.stage("closed loop and controllers")
+        S = cost_scale(sol)
+        cl = closed_loop_responses(sol, st)
+        checks, law_ref = _closed_form_checks(sol, cl, st, tol, S)
+        bar.done()
+        programs: list[ProgramRecord] = []
+        results: list[StackedResult] = []
+        route_checks: list[Check] = []
+        qp = qp_cl = None
+        if casadi:
+            from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure
 
-        check_solver_name(qp_solver)
-    t0 = time.perf_counter()
-    sol = solve(problem) if solution is None else solution
-    cf_s = time.perf_counter() - t0
-    st = build_structure(problem, probes=True)
-    cl = closed_loop_responses(sol, st)
-    Jstar = float(sol.cost.total)
-    checks: list[Check] = [
-        Check.upper("closed form: cost of its closed loop vs Eq. 25",
-                    abs(cl.cost - Jstar) / max(abs(Jstar), np.finfo(float).tiny),
-                    tol["closed_loop_cost"], f"loop J = {cl.cost:.12g}"),
-        _n0_check("closed form: N0 of its closed loop vs Eq. 20", cl.N0, sol.N0, sol.P,
-                  problem.forecast, tol["closed_loop_N0"]),
-    ]
-    programs: list[ProgramRecord] = []
-    results: list[StackedResult] = []
-    route_checks: list[Check] = []
-
-    def run(backend: str, solver: str, make) -> None:
-        try:
-            res = make()
-        except SolverError as exc:
-            programs.append(ProgramRecord(backend=backend, solver=solver, cost=None,
-                                          status=f"failed: {exc}"))
-            route_checks.append(Check.upper(f"status: {backend}/{solver}", None, 0.0, str(exc)))
-            return
-        results.append(res)
-        programs.append(ProgramRecord.of(res))
-        route_checks.extend(compare(res, sol, cl, tol))
-
-    for backend in backends:
-        if backend == "cvxpy":
-            from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
-
-            run("cvxpy", "clarabel", lambda: solve_cvxpy(st))
-        else:
-            from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure, solve_casadi
-
+            bar.stage("casadi: building")
             qp = build_casadi(st)
             diff = compare_with_structure(st, qp)
             worst = max(diff, key=diff.get)
-            checks.append(Check.upper("qp data: casadi vs vectorised assembly", diff[worst],
-                                      tol["qp_data"], f"worst in {worst}"))
-            for name in ("clarabel", qp_solver):
-                run("casadi", name, lambda name=name: solve_casadi(st, (name,), qp=qp)[0])
-    checks.extend(route_checks)
-    for other in results[1:]:
-        checks.extend(_route_checks(results[0], other, tol))
-    return VerifyReport(problem=problem.name or "problem", closed_form_cost=Jstar, closed_form_s=cf_s,
-                        programs=programs, checks=checks, results=results)
-
+            casadi_labels = tuple(lab for lab in labels if lab.startswith("casadi/"))
+            checks.append(Check.upper("qp data: casadi vs vectorised assembly", diff[worst], tol["qp_data"],
+                                      f"worst in {worst}", scope=PROGRAM, routes=casadi_labels))
+            bar.done()
+            bar.stage("casadi: building the classical program")
+            qp_cl = build_casadi(st_cl)
+            bar.done()
+        for (backend, solver), label in zip(routes, labels):
+            bar.stage(f"{label}: solving")
+            try:
+                res = _solve_route(backend, solver, st, qp)
+            except SolverError as exc:
+                programs.append(ProgramRecord(backend=backend, solver=solver, cost=None, status=f"failed: {exc}"))
+                route_checks.append(Check.upper(f"status: {label}", None, 0.0, str(exc), scope=ROUTE,
+                                                routes=(label,)))
+                bar.done()
+                bar.done()
+                continue
+            bar.done()
+            results.append(res)
+            programs.append(ProgramRecord.of(res))
+            route_checks.append(Check.upper(f"status: {label}", 0.0, 0.0, str(res.status), scope=ROUTE,
+                                            routes=(label,)))
+            route_checks.extend(compare(res, sol, law_ref, tol, scale=S))
+            bar.stage(f"{label}: classical program")
+            try:
+                res_cl, err = _solve_route(backend, solver, st_cl, qp_cl), ""
+            except SolverError as exc:
+                res_cl, err = None, str(exc)
+            route_checks.extend(_value_checks(res, res_cl, sol, tol, S, err))
+            bar.done()
+        checks.extend(route_checks)
+        for a, b in combinations(results, 2):
+            checks.extend(_pair_checks(a, b, tol, S))
+    finally:
+        bar.close()
+    for res in results:
+        res.stats.pop("_law_cache", None)
+    return VerifyReport(problem=problem.name or "problem", closed_form_cost=float(sol.cost.total),
+                        closed_form_s=cf_s, programs=programs, checks=checks,
+                        attribution=attribute(checks, labels), tolerances=tol, results=results)
