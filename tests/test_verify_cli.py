@@ -72,3 +72,53 @@ def test_verify_missing_dependency_exits_2(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "casadi", None)
     assert main(["verify", SCALAR, "--backend", "casadi"]) == 2
     assert "pip install 'lqgf-opt[casadi]'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- options
+@pytest.mark.parametrize("argv, needle", [
+    (["--tol", "law"], "NAME=VALUE"),
+    (["--tol", "law=abc"], "not a number"),
+    (["--tol", "speed=1e-3"], "unknown"),
+    (["--tol", "law=-1"], "positive"),
+    (["--tol", "law=nan"], "positive"),
+    (["--tol", "cost=0"], "positive"),
+    (["--solver", "gurobi"], "qp_solver"),
+    (["--solver", "superscs"], "refused"),
+    (["--backend", "cvxpy", "--solver", "piqp"], "cannot solve"),
+    (["--backend", "cvxpy,mosek"], "backend"),
+    (["--solver", "clarabel,piqp", "--qp-solver", "osqp"], "one of them"),
+])
+def test_verify_bad_options_exit_2(argv, needle, capsys):
+    assert main(["verify", SCALAR, *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lqgf: error: ") and needle in err and "Traceback" not in err
+
+
+def test_verify_tol_and_solver_selection(capsys):
+    argv = ["verify", SCALAR, "--backend", "casadi", "--solver", "piqp", "--tol", "law=2e-6",
+            "--tol", "cost=3e-8", "--json"]
+    assert main(argv) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert [(p["backend"], p["solver"]) for p in obj["programs"]] == [("casadi", "piqp")]
+    assert obj["tolerances"]["law"] == 2e-6 and obj["tolerances"]["cost"] == 3e-8
+    law = [c for c in obj["checks"] if c["name"].startswith("law: ")]
+    assert law and all(c["tolerance"] == 2e-6 for c in law)
+    assert obj["verdict"] == "verified" and obj["exit_status"] == 0
+
+
+def test_verify_exit_3_on_an_inaccurate_solver_alone(capsys, monkeypatch):
+    import lqgf_opt.verify.crosscheck as cc
+
+    orig = cc._solve_route
+
+    def route(backend, solver, st, qp=None):
+        res = orig(backend, solver, st, qp)
+        if solver == "piqp" and st.forecast.K:
+            res = replace(res, cost=res.cost * (1 + 1e-6))   # PIQP's J off, the law untouched
+        return res
+
+    monkeypatch.setattr(cc, "_solve_route", route)
+    assert main(["verify", SCALAR]) == 3
+    out = capsys.readouterr().out
+    assert "SOLVER FAILURE" in out and "casadi/piqp is inaccurate" in out
+    assert "FAIL  cost: casadi/piqp" in out

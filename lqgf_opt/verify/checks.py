@@ -104,13 +104,18 @@ def ratio(err: float, scale: float) -> float:
     return err / scale if scale > 0.0 else err
 
 
-def law_errors(Phi: np.ndarray, ref: np.ndarray) -> tuple[float, float, int]:
+def law_errors(Phi: np.ndarray, ref: np.ndarray, floor: float | None = None) -> tuple[float, float, int]:
     """Errors of u-responses against the scale of the whole law.
 
     Parameters
     ----------
     Phi, ref : ndarray, shape (T, m, Z)
         Responses under test and the reference.
+    floor : float, optional
+        Lower bound of the law's scale (see
+        :func:`lqgf_opt.verify.crosscheck.law_floor`); 0 means the problem
+        has no scale at all (every cost term is zero) and errors are
+        absolute.  None: the scale is ``||ref||_F``.
 
     Returns
     -------
@@ -130,6 +135,8 @@ def law_errors(Phi: np.ndarray, ref: np.ndarray) -> tuple[float, float, int]:
     if T == 0:
         return 0.0, 0.0, 0
     scale = float(np.linalg.norm(ref))
+    if floor is not None:
+        scale = max(scale, float(floor)) if floor > 0 else 0.0
     diff = np.linalg.norm((Phi - ref).reshape(T, -1), axis=1)
     t = int(np.argmax(diff))
     return (ratio(float(np.linalg.norm(diff)), scale), ratio(float(diff[t]), scale / np.sqrt(T)), t)

@@ -108,49 +108,78 @@ def cost_scale(sol: Solution) -> float:
     return float(sum(terms))
 
 
+def p_scale(system) -> float:
+    """Floor of the P and N0 scales: ``COST_FLOOR * max_t ||Q_t||_F`` (P_t >= Q_t).
+
+    Zero only when every Q_t is zero; then P = N0 = 0 exactly and the program's
+    numbers are compared absolutely (they are round-off).
+    """
+    return COST_FLOOR * float(np.max(np.linalg.norm(np.asarray(system.Q), axis=(1, 2))))
+
+
+def law_floor(S: float, system) -> float:
+    """Floor of the law's scale: the u-responses whose R-cost is ``COST_FLOOR * S``.
+
+    ``sqrt(COST_FLOOR * S / max_t ||R_t||_2)``.  A law below it costs less
+    than the round-off floor of J*, so it is judged against the floor;
+    zero when S is (then errors are absolute).
+    """
+    rmax = float(np.max(np.linalg.norm(np.asarray(system.R), ord=2, axis=(1, 2))))
+    return float(np.sqrt(COST_FLOOR * S / rmax)) if S > 0 and rmax > 0 else 0.0
+
+
+def _floored(norms: np.ndarray, floor: float) -> np.ndarray:
+    """Scales ``max(norms, floor)``; all zero when the floor is (every Q_t = 0: P = N0 = 0 exactly)."""
+    norms = np.asarray(norms, dtype=float)
+    return np.maximum(norms, floor) if floor > 0 else np.zeros_like(norms)
+
+
 def _cost_err(J: float, ref: float, S: float) -> float:
-    return ratio(abs(float(J) - float(ref)), max(abs(float(ref)), COST_FLOOR * S))
+    """|J - ref| / max(|ref|, COST_FLOOR S); absolute when S = 0 (every cost term is zero)."""
+    return ratio(abs(float(J) - float(ref)), max(abs(float(ref)), COST_FLOOR * S) if S > 0 else 0.0)
 
 
 def _portion_label(fc, j: int) -> str:
     return f"(t={int(fc.t[j])}, tau={int(fc.tau[j])})"
 
 
-def _n0_err(N0: np.ndarray | None, ref: np.ndarray, P: np.ndarray, fc) -> tuple[float | None, str]:
-    """Worst ||N0_j - ref_j||_F / ||P_(t_j+1)||_F over the portions."""
+def _n0_err(N0: np.ndarray | None, ref: np.ndarray, P: np.ndarray, fc, floor: float = 0.0
+            ) -> tuple[float | None, str]:
+    """Worst ||N0_j - ref_j||_F / max(||P_(t_j+1)||_F, floor) over the portions."""
     if fc.K == 0:
         return 0.0, "no portions declared"
     if N0 is None:
         return None, "no N0 from this side"
     if np.shape(N0) != np.shape(ref):
         return None, f"{len(N0)} N0 matrices for {fc.K} declared portions"
-    scales = np.linalg.norm(np.asarray(P)[fc.t + 1], axis=(1, 2))
+    scales = _floored(np.linalg.norm(np.asarray(P)[fc.t + 1], axis=(1, 2)), floor)
     errs = np.array([ratio(np.linalg.norm(N0[j] - ref[j]), scales[j]) for j in range(fc.K)])
     j = int(np.argmax(errs))
     return float(errs[j]), _portion_label(fc, j)
 
 
-def _p_err(P: np.ndarray | None, ref: np.ndarray) -> tuple[float | None, str]:
-    """max_t ||P_t - ref_t||_F / max_t ||ref_t||_F."""
+def _p_err(P: np.ndarray | None, ref: np.ndarray, floor: float = 0.0) -> tuple[float | None, str]:
+    """max_t ||P_t - ref_t||_F / max(max_t ||ref_t||_F, floor)."""
     if P is None:
         return None, "needs probes"
     if np.shape(P) != np.shape(ref):
         return None, f"shape {np.shape(P)} vs {np.shape(ref)}"
     diff = np.linalg.norm(np.asarray(P) - np.asarray(ref), axis=(1, 2))
     t = int(np.argmax(diff))
-    return ratio(float(diff[t]), float(np.max(np.linalg.norm(ref, axis=(1, 2))))), f"t={t}"
+    return ratio(float(diff[t]), float(_floored(np.max(np.linalg.norm(ref, axis=(1, 2))), floor))), f"t={t}"
 
 
 # ---------------------------------------------------------------------- per route
 def _program_law(res: StackedResult, cols: np.ndarray) -> np.ndarray:
     cache = res.stats.setdefault("_law_cache", {}) if isinstance(res.stats, dict) else {}
     key = (id(res.z), cols.size)
-    if key not in cache:
-        cache[key] = res.structure.responses(res.z)[1][:, :, cols]
-    return cache[key]
+    hit = cache.get(key)
+    if hit is None or hit[0] is not res.z:   # the array is kept, so its id cannot be reused
+        hit = cache[key] = (res.z, res.structure.responses(res.z)[1][:, :, cols])
+    return hit[1]
 
 
-def _ordering_checks(label: str, res: StackedResult, tol: float) -> list[Check]:
+def _ordering_checks(label: str, res: StackedResult, tol: float, floor: float = 0.0) -> list[Check]:
     fc = res.structure.forecast
     name1 = f"ordering: {label} P_(t+1) - N0 >= 0"
     name2 = f"ordering: {label} N0(tau) - N0(tau-1) >= 0"
@@ -161,8 +190,8 @@ def _ordering_checks(label: str, res: StackedResult, tol: float) -> list[Check]:
         return [Check.lower(name1, 0.0, tol, "no portions declared", **kw),
                 Check.lower(name2, 0.0, tol, "no portions declared", **kw)]
     P = res.P
-    scale = np.linalg.norm(P, ord=2, axis=(1, 2))
-    scale = np.where(scale > 0, scale, 1.0)  # P_(t+1) = 0 forces N0 = 0: absolute
+    scale = _floored(np.linalg.norm(P, ord=2, axis=(1, 2)), floor)
+    scale = np.where(scale > 0, scale, 1.0)  # every Q = 0 forces P = N0 = 0: absolute
     gap = np.linalg.eigvalsh(P[fc.t + 1] - res.N0)[:, 0] / scale[fc.t + 1]
     j = int(np.argmin(gap))
     out = [Check.lower(name1, float(gap[j]), tol, _portion_label(fc, j), **kw)]
@@ -215,17 +244,17 @@ def compare(
     if isinstance(law_ref, ClosedLoopResponses):
         law_ref = law_ref.Phi_u[:, :, cols]
     S = cost_scale(sol) if scale is None else float(scale)
+    pf = p_scale(st.system)
     kw = dict(scope=ROUTE, routes=(label,))
     Jstar = float(sol.cost.total)
     checks = [Check.upper(f"cost: {label} |J - J*|", _cost_err(res.cost, Jstar, S), tol["cost"],
                           f"J = {res.cost:.12g}", **kw)]
-    total, worst, t = law_errors(_program_law(res, cols), law_ref)
+    total, worst, t = law_errors(_program_law(res, cols), law_ref, law_floor(S, st.system))
     checks.append(Check.upper(f"law: {label} u-responses, all steps", total, tol["law"], **kw))
     checks.append(Check.upper(f"law: {label} u-responses, worst step", worst, tol["law"], f"t={t}", **kw))
-    P_scale = res.P if res.P is not None else sol.P
-    val, detail = _n0_err(res.N0, np.asarray(sol.N0), P_scale, fc)
+    val, detail = _n0_err(res.N0, np.asarray(sol.N0), sol.P, fc, pf)
     checks.append(Check.upper(f"N0: {label} worst portion vs Eq. 20", val, tol["N0"], detail, **kw))
-    val, detail = _p_err(res.P, np.asarray(sol.P))
+    val, detail = _p_err(res.P, np.asarray(sol.P), pf)
     checks.append(Check.upper(f"P: {label} worst step vs Riccati", val, tol["P"], detail, **kw))
     name = f"N0: {label} portion columns vs probe"
     if res.N0 is None:
@@ -235,7 +264,7 @@ def compare(
     else:
         groups = st.groups_of("portion")
         groups = groups[np.argsort(st.group_ref[groups])]
-        scales = np.linalg.norm(res.P[fc.t + 1], axis=(1, 2))
+        scales = _floored(np.linalg.norm(res.P[fc.t + 1], axis=(1, 2)), pf)
         errs = []
         for j in range(fc.K):
             G = st.group_sqrt[groups[j]]
@@ -244,7 +273,7 @@ def compare(
                         if G.shape[1] else 0.0)
         j = int(np.argmax(errs))
         checks.append(Check.upper(name, float(errs[j]), tol["N0"], _portion_label(fc, j), **kw))
-    checks += _ordering_checks(label, res, tol["ordering"])
+    checks += _ordering_checks(label, res, tol["ordering"], pf)
     return checks
 
 
@@ -284,11 +313,13 @@ def _pair_checks(a: StackedResult, b: StackedResult, tol: dict, S: float) -> lis
     name = f"routes: {b.label} vs {a.label}"
     kw = dict(scope=PAIR, routes=(a.label, b.label))
     cols = law_columns(a.structure)
-    total, _, _ = law_errors(_program_law(b, cols), _program_law(a, cols))
-    out = [Check.upper(f"{name}, cost", _cost_err(b.cost, a.cost, S), 2 * tol["cost"], **kw),
+    total, _, _ = law_errors(_program_law(b, cols), _program_law(a, cols), law_floor(S, a.structure.system))
+    cost = ratio(abs(b.cost - a.cost), max(abs(a.cost), abs(b.cost), COST_FLOOR * S) if S > 0 else 0.0)
+    out = [Check.upper(f"{name}, cost", cost, 2 * tol["cost"], **kw),
            Check.upper(f"{name}, u-responses", total, 2 * tol["law"], **kw)]
     fc = a.structure.forecast
-    val, detail = _n0_err(b.N0, a.N0, a.P, fc) if a.N0 is not None else (None, "needs probes")
+    val, detail = (_n0_err(b.N0, a.N0, a.P, fc, p_scale(a.structure.system)) if a.N0 is not None
+                   else (None, "needs probes"))
     out.append(Check.upper(f"{name}, N0", val, 2 * tol["N0"], detail, **kw))
     return out
 
@@ -407,9 +438,10 @@ def _closed_form_checks(sol: Solution, cl: ClosedLoopResponses, st, tol: dict, S
     Jstar = float(sol.cost.total)
     cols = law_columns(st)
     ref = cl.Phi_u[:, :, cols]
+    lf = law_floor(S, sol.system)
     checks = [Check.upper("closed form: cost of its closed loop vs Eq. 25", _cost_err(cl.cost, Jstar, S),
                           tol["closed_loop"], f"loop J = {cl.cost:.12g}")]
-    val, detail = _n0_err(cl.N0, np.asarray(sol.N0), sol.P, fc)
+    val, detail = _n0_err(cl.N0, np.asarray(sol.N0), sol.P, fc, p_scale(sol.system))
     checks.append(Check.upper("closed form: N0 of its closed loop vs Eq. 20", val, tol["closed_loop"], detail))
     c = sol.cost
     base = max(abs(Jstar), abs(float(c.classical)), COST_FLOOR * S)
@@ -427,7 +459,7 @@ def _closed_form_checks(sol: Solution, cl: ClosedLoopResponses, st, tol: dict, S
             # a controller that refuses the problem's own impulses is a failure, not a crash
             checks.append(Check.upper(name, None, tol["controller"], f"the controller raised: {exc}"))
             continue
-        total, worst, t = law_errors(Phi, ref)
+        total, worst, t = law_errors(Phi, ref, lf)
         checks.append(Check.upper(name, max(total, worst), tol["controller"], f"worst t={t}"))
         if name.startswith("controller: Online"):
             law_ref = Phi   # the law checks compare the program with what users deploy

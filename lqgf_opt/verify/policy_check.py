@@ -84,9 +84,11 @@ def policy_u_responses(policy: Any, structure: StackedStructure, schedule: Any =
     rows_of = {j: np.nonzero(forecastish & (ref == j))[0] for j in range(fc.K)}
     handed = [np.nonzero(schedule == t)[0] for t in range(T)]
 
+    U = np.zeros((T, sysm.m, Z))
+    if Z == 0:          # nothing random reaches the loop: no run to drive
+        return U
     policy.reset(Z)
     x = np.where((state_impulse & (entry == 0))[:, None], Gx, 0.0)
-    U = np.zeros((T, sysm.m, Z))
     for t in range(T):
         y = x @ sysm.C[t].T + np.where(((kind == NOISE) & (ref == t))[:, None], Gv, 0.0)
         revealed: dict[int, np.ndarray] = {}
