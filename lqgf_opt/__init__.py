@@ -4,12 +4,14 @@ The closed-form core needs only numpy and scipy.  Conventions are stated once
 in ``docs/theory.md``.
 """
 
-from .closed_form.controller import OnlineController, Policy
+from .closed_form.controller import OnlineController
+from .policy import Policy
 from .exceptions import (
     DimensionError,
     ForecastError,
     LqgfError,
     MissingDependencyError,
+    OutputError,
     ProblemFileError,
     SolverError,
     ValidationError,
@@ -26,5 +28,5 @@ __all__ = [
     "LQGSystem", "Forecast", "Problem", "load_problem", "parse_problem", "solve",
     "Solution", "Cost", "OnlineController", "Policy",
     "LqgfError", "ValidationError", "DimensionError", "ForecastError",
-    "ProblemFileError", "SolverError", "MissingDependencyError", "__version__",
+    "ProblemFileError", "OutputError", "SolverError", "MissingDependencyError", "__version__",
 ]

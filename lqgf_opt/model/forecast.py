@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real
+from ._validate import as_matrix, as_sequence, check_covariance, check_int, check_real, describe
 from ..exceptions import DimensionError, ForecastError
 
 __all__ = ["Forecast", "WINDOW_CONVENTIONS"]
@@ -149,6 +149,9 @@ class Forecast:
                 if missing:
                     raise ForecastError(f"{name}: missing key(s) {sorted(missing)}")
                 tj, tauj, cj = p["t"], p["tau"], p["cov"]
+            elif isinstance(p, (str, bytes)) or not isinstance(p, (list, tuple)):
+                raise ForecastError(f"{name}: expected a {{t, tau, cov}} table or a (t, tau, cov) tuple, "
+                                    f"found {describe(p)}")
             else:
                 try:
                     tj, tauj, cj = p
@@ -341,6 +344,11 @@ class Forecast:
                 for a, b, c in zip(self.t, self.tau, self.cov)
             ],
         }
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.params.items() if k != "W")
+        return (f"Forecast(model={self.model!r}, T={self.T}, n={self.n}, K={self.K} portions"
+                f"{', ' + shown if shown else ''})")
 
     def check_against(self, T: int, n: int) -> None:
         """Raise unless this forecast fits a system of horizon T and state dimension n."""
