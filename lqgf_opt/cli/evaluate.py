@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--policy", action="extend", nargs="+", default=None, metavar="NAME",
                    help="policies to evaluate (repeatable): " + ", ".join(BUILTIN_POLICIES)
                         + "; default: all of them, truncated-1 .. truncated-<max lookahead>")
+    p.add_argument("--no-progress", action="store_true",
+                   help="never show a progress bar (default: on a terminal, for long evaluations)")
     p.add_argument("--json", action="store_true", help="print one JSON object mapping policy name to cost")
     p.set_defaults(func=run)
 
@@ -26,7 +28,7 @@ def run(args) -> int:
     problem = read_problem(args.file)
     sol = solve(problem)
     names = args.policy if args.policy else default_policy_names(sol.forecast)
-    costs = evaluate_policies(sol, names)
+    costs = evaluate_policies(sol, names, progress=False if args.no_progress else None)
     if args.json:
         print_json({name: c.total for name, c in costs.items()})
         return 0

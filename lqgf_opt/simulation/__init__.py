@@ -14,11 +14,21 @@ The policy protocol they run is :mod:`lqgf_opt.policy`.
 """
 
 from ..policy import BatchedPolicy, LinearLoop, Policy
-from .evaluation import ExactCost, ForecastValue, evaluate_linear, evaluate_policies, exact_cost, forecast_value
+from .evaluation import (
+    ExactCost,
+    ForecastValue,
+    evaluate_adjoint,
+    evaluate_linear,
+    evaluate_policies,
+    exact_cost,
+    forecast_value,
+)
 from .montecarlo import BLOCK, MonteCarloResult, Trajectories, simulate
 from .policies import (
     BUILTIN_POLICIES,
     REGISTRY,
+    AdjointFeedforward,
+    AdjointPolicy,
     EarliestController,
     LinearController,
     LinearPolicy,
@@ -33,9 +43,9 @@ from .policies import (
 
 __all__ = [
     "Policy", "BatchedPolicy", "LinearLoop",
-    "BUILTIN_POLICIES", "REGISTRY", "PolicyKind", "LinearPolicy", "LinearController",
+    "BUILTIN_POLICIES", "REGISTRY", "PolicyKind", "LinearPolicy", "AdjointPolicy", "AdjointFeedforward", "LinearController",
     "TruncatedController", "EarliestController", "default_policy_names", "linear_policy",
     "make_policy", "parse_policy_name", "resolve_policy",
     "BLOCK", "MonteCarloResult", "Trajectories", "simulate",
-    "ExactCost", "ForecastValue", "evaluate_linear", "evaluate_policies", "exact_cost", "forecast_value",
+    "ExactCost", "ForecastValue", "evaluate_linear", "evaluate_adjoint", "evaluate_policies", "exact_cost", "forecast_value",
 ]

@@ -113,6 +113,7 @@ class MonteCarloResult:
         --------
         >>> from lqgf_opt import LQGSystem, Forecast, solve
         >>> sol = solve(LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=5), Forecast.preview(1, horizon=5, H=2))
+        >>> from lqgf_opt.simulation import simulate
         >>> res = simulate(sol, samples=20000, seed=1)
         >>> res.agrees_with(sol.cost.total), res.agrees_with(sol.cost.classical)
         (True, False)

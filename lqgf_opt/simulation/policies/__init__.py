@@ -1,6 +1,7 @@
 """Baseline policies, linear policies, and the protocol any controller implements.
 
-Modules: :mod:`.linear` (the :class:`LinearPolicy` data), :mod:`.schedule`
+Modules: :mod:`.linear` (the :class:`LinearPolicy` data), :mod:`.adjoint`
+(feedforward in O(T) adjoint form, for ``earliest``), :mod:`.schedule`
 (reveal schedules), :mod:`.controllers` (the runnable baselines) and
 :mod:`.registry` (the built-in names, one table).  The protocol itself is
 :mod:`lqgf_opt.policy`.
@@ -66,6 +67,7 @@ The policy never sees x, w or v: only y_t and the portions handed in.
 """
 
 from ...policy import BatchedPolicy, LinearLoop, Policy
+from .adjoint import AdjointFeedforward, AdjointPolicy
 from .controllers import EarliestController, LinearController, TruncatedController
 from .linear import LinearPolicy, check_linear_policy
 from .registry import (
@@ -85,6 +87,8 @@ __all__ = [
     "REGISTRY",
     "PolicyKind",
     "LinearPolicy",
+    "AdjointPolicy",
+    "AdjointFeedforward",
     "LinearController",
     "TruncatedController",
     "EarliestController",

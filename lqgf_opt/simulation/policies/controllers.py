@@ -157,11 +157,14 @@ class TruncatedController(BatchedPolicy):
         return u
 
 
-class EarliestController(BatchedPolicy):
+class EarliestController(LinearLoop):
     """``earliest``: the optimal law with every portion revealed at tau = 0.
 
     Clairvoyant: :meth:`reveal_schedule` asks for every portion at t = 0, so
-    its cost is a lower bound on what any causal policy achieves.
+    its cost is a lower bound on what any causal policy achieves.  The
+    feedforward runs in adjoint form (:class:`~.adjoint.AdjointFeedforward`):
+    at t = 0 one backward pass turns the known d_i into r_0 .. r_{T-1}, then
+    ``u_t = K_t x-hat_t - F_t r_t``; O(T) per loop instead of O(T^2).
 
     Parameters
     ----------
@@ -179,28 +182,62 @@ class EarliestController(BatchedPolicy):
     name = "earliest"
 
     def __init__(self, solution: "Solution") -> None:
-        self.forecast = solution.forecast
-        self.inner = OnlineController(_solve(solution.system, solution.forecast.earliest()))
-        self._T = solution.system.T
+        from .adjoint import AdjointFeedforward
+
+        self.solution = solution
+        self.forecast = fc = solution.forecast
+        sysm = solution.system
+        self._n, self._m, self._k, self._T = sysm.n, sysm.m, sysm.k, sysm.T
+        self._ff = AdjointFeedforward.of_solution(solution)
+        # every declared portion is handed in at t = 0; zero-covariance ones may be left out
+        self._declared: dict[int, bool] = {}
+        zero = ~np.any(fc.cov != 0, axis=(1, 2)) if fc.K else np.zeros(0, dtype=bool)
+        for i, z in zip(fc.t.tolist(), zero.tolist()):
+            self._declared[i] = self._declared.get(i, True) and bool(z)
         self.reset()
 
     def reset(self, batch: int | None = None) -> None:
-        """Start a new run."""
-        self._start(batch)
-        self.inner.reset(batch)
-
-    @property
-    def x_hat(self) -> np.ndarray:
-        """The inner controller's x-hat_t."""
-        return self.inner.x_hat
+        """Start a new run: x-hat_{0|-1} = 0, nothing handed in."""
+        self._reset_state(batch)
+        self._r: np.ndarray | None = None
 
     def reveal_schedule(self, forecast: Forecast | None = None) -> np.ndarray:
         """Every portion at step 0."""
         return np.zeros(self.forecast.K, dtype=np.int64)
 
     def step(self, y: Any, revealed: Mapping[int, Any] | None = None) -> np.ndarray:
-        """Step the inner controller (all portions are expected at t = 0)."""
+        """Consume y_t (and, at t = 0, every portion); return u_t.
+
+        Raises
+        ------
+        ForecastError
+            A key with no declared portion, a portion handed in after t = 0,
+            or a declared portion missing at t = 0.
+        DimensionError
+            Wrong shapes, or the horizon is reached.
+        """
         t = self._check_step()
-        u = self.inner.step(y, revealed)
+        y = self._vector(y, self._k, f"y[{t}]")
+        revealed = {} if revealed is None else revealed
+        self._take(t, revealed, self._declared if t == 0 else (), "declared with tau=0" if t == 0
+                   else f"declared with tau={t}")
+        if t == 0:
+            for i, is_zero in self._declared.items():
+                if i not in revealed and not is_zero:
+                    raise ForecastError(
+                        f"revealed: portion (t={i}, tau=0) is declared but was not handed in at step 0")
+            d = np.zeros((self._T,) + self._xpred.shape)
+            for i, val in self._known.items():
+                d[i] = val
+            self._r = self._ff.adjoint(d)
+        sol, s = self.solution, self.solution.system
+        C, L, K = s.C[t], sol.L[t], sol.K[t]
+        xhat = self._xpred + (y - self._xpred @ C.T) @ L.T
+        u = xhat @ K.T - self._r[t] @ self._ff.F[t].T
+        xnext = xhat @ s.A[t].T + u @ s.B[t].T
+        dt = self._known.pop(t, None)
+        if dt is not None:
+            xnext = xnext + dt
+        self._xhat, self._xpred = xhat, xnext
         self._t = t + 1
         return u

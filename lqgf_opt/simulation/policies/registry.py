@@ -17,6 +17,7 @@ import numpy as np
 from ...closed_form.controller import OnlineController
 from ...exceptions import ValidationError
 from ...model.forecast import Forecast
+from .adjoint import AdjointFeedforward, AdjointPolicy
 from .controllers import EarliestController, LinearController, TruncatedController, _solve
 from .linear import LinearPolicy
 from .schedule import max_lookahead
@@ -48,6 +49,10 @@ class PolicyKind:
         ``runnable(name, solution, h) -> Policy``.
     summary : str
         One line for help texts.
+    compact : callable or None
+        ``compact(name, solution, h) -> AdjointPolicy``: the same law in O(T)
+        form, used by the exact evaluator, for kinds whose explicit
+        feedforward has O(T^2) gains.
     """
 
     kind: str
@@ -55,6 +60,7 @@ class PolicyKind:
     linear: Callable[[str, "Solution", "int | None"], LinearPolicy]
     runnable: Callable[[str, "Solution", "int | None"], "Policy"]
     summary: str
+    compact: Callable[[str, "Solution", "int | None"], AdjointPolicy] | None = None
 
     @property
     def pattern(self) -> str:
@@ -90,11 +96,20 @@ def _truncated(name: str, sol: "Solution", h: int | None) -> LinearPolicy:
                                      sol_h.ff_t, sol_h.ff_i, sol_h.ff_gain, sched)
 
 
+def _earliest_compact(name: str, sol: "Solution", h: int | None) -> AdjointPolicy:
+    # The optimal law of forecast.earliest(): its filter and LQR gains are the
+    # original problem's (both depend on the system and tilde-W only, and
+    # earliest() keeps tilde-W), and its feedforward is the adjoint form of
+    # the original P, F and Acl.  No re-solve, no O(T^2) gains.
+    return AdjointPolicy(name=name, system=sol.system, forecast=sol.forecast, L=sol.L[: sol.system.T],
+                         K=sol.K, predict=True, feedforward=AdjointFeedforward.of_solution(sol))
+
+
 def _earliest(name: str, sol: "Solution", h: int | None) -> LinearPolicy:
     fc = sol.forecast
-    sol_e = _solve(sol.system, fc.earliest())
-    return LinearPolicy._from_arrays(name, sol.system, fc, sol_e.L, sol_e.K, True,
-                                     sol_e.ff_t, sol_e.ff_i, sol_e.ff_gain, np.zeros_like(fc.tau))
+    ff_t, ff_i, ff_gain = AdjointFeedforward.of_solution(sol).gains(np.asarray(fc.t))
+    return LinearPolicy._from_arrays(name, sol.system, fc, sol.L, sol.K, True,
+                                     ff_t, ff_i, ff_gain, np.zeros_like(fc.tau))
 
 
 def _as_controller(name: str, sol: "Solution", h: int | None) -> "Policy":
@@ -112,7 +127,7 @@ REGISTRY: dict[str, PolicyKind] = {k.kind: k for k in (
     PolicyKind("truncated", True, _truncated, lambda name, sol, h: TruncatedController(sol, h),
                "the optimal law using forecasts of w_i only for i < t + h"),
     PolicyKind("earliest", False, _earliest, lambda name, sol, h: EarliestController(sol),
-               "clairvoyant bound: every portion revealed at t = 0"),
+               "clairvoyant bound: every portion revealed at t = 0", compact=_earliest_compact),
 )}
 
 #: Names accepted by :func:`parse_policy_name` (``truncated-<h>`` takes an integer h >= 1).
