@@ -15,7 +15,12 @@ __all__ = [
     "DimensionError",
     "ForecastError",
     "ProblemFileError",
+    "OutputError",
     "SolverError",
+    "StationaryError",
+    "NotStabilizableError",
+    "NotDetectableError",
+    "UnitCircleModeError",
     "MissingDependencyError",
 ]
 
@@ -40,8 +45,37 @@ class ProblemFileError(ValidationError):
     """A problem file cannot be read: bad syntax, unknown or missing keys."""
 
 
+class OutputError(LqgfError, OSError):
+    """An output file or folder cannot be created or written."""
+
+
 class SolverError(LqgfError, RuntimeError):
     """A numerical solver did not return an optimal, accurate solution."""
+
+
+class StationaryError(ValidationError):
+    """A stationary (infinite-horizon) problem has no stabilising stationary solution.
+
+    The subclasses say which condition fails; the message names the mode of A
+    (its eigenvalue), the pair that fails the test and why it matters.
+    """
+
+
+class NotStabilizableError(StationaryError):
+    """(A, B) is not stabilisable: a mode with |lambda| >= 1 that no input reaches."""
+
+
+class NotDetectableError(StationaryError):
+    """(A, C) is not detectable: a mode with |lambda| >= 1 that no output sees."""
+
+
+class UnitCircleModeError(StationaryError):
+    """A Riccati equation has no stabilising solution because of a mode on the unit circle.
+
+    For the control equation: a mode with |lambda| = 1 that Q does not weight;
+    for a filter equation: a mode with |lambda| = 1 that the filter's process
+    noise (tilde-W, or W for the classical filter) does not excite.
+    """
 
 
 class MissingDependencyError(LqgfError, ImportError):
