@@ -18,6 +18,7 @@ from .exceptions import (
 )
 from .model.forecast import Forecast
 from .model.problem import Problem, load_problem, parse_problem
+from .model.revisions import RevisionTracker, portions_from_revisions
 from .closed_form.solution import Cost, Solution
 from .closed_form.solver import solve
 from .model.system import LQGSystem
@@ -26,7 +27,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "LQGSystem", "Forecast", "Problem", "load_problem", "parse_problem", "solve",
-    "Solution", "Cost", "OnlineController", "Policy",
+    "Solution", "Cost", "OnlineController", "Policy", "RevisionTracker", "portions_from_revisions",
     "LqgfError", "ValidationError", "DimensionError", "ForecastError",
     "ProblemFileError", "OutputError", "SolverError", "MissingDependencyError", "__version__",
 ]
