@@ -7,6 +7,7 @@ import numpy as np
 from ..closed_form.solution import Solution
 from ..closed_form.solver import solve
 from ..exceptions import ValidationError
+from . import stationary
 from ._common import add_problem_argument, print_json, read_problem
 from ._format import align_points, number_column
 
@@ -39,6 +40,8 @@ def parse_fields(text: str) -> list[str]:
 def run(args) -> int:
     fields = None if args.fields is None else parse_fields(args.fields)
     problem = read_problem(args.file)
+    if problem.stationary:
+        return stationary.run_solve(args, problem, fields)
     sol = solve(problem)
     if args.json or fields is not None:
         print_json(sol.to_json(fields))
