@@ -182,3 +182,28 @@ def test_offline_helper_matches_the_tracker():
         assert set(out[t]) == set(want)
         for i in want:
             assert_array_equal(out[t][i], want[i])
+
+
+def test_stationary_forecast_and_controller():
+    system = LQGSystem.create(**MSD, horizon="infinite")
+    forecast = Forecast.window(W, horizon="infinite", H=4, gamma=0.7, alpha=0.8)
+    sol = solve(system, forecast)
+    lags = forecast.lags.tolist()
+    rng = np.random.default_rng(21)
+    steps = 120
+    # portion of w_i revealed at i - lag, dyadic so that every sum is exact
+    portions = {(t + lag, t): np.round(rng.normal(size=2) * 2**12) / 2**12
+                for t in range(steps) for lag in lags}
+    a, b = sol.controller(), sol.controller()
+    a.reset()
+    b.reset()
+    tr = RevisionTracker(forecast)
+    for t in range(steps):
+        preds = {i: sum((portions[(i, s)] for s in range(t + 1) if (i, s) in portions), np.zeros(2))
+                 for i in range(t, t + max(lags) + 3)}
+        y = rng.normal(size=1)
+        ua = a.step(y, {i: p for (i, s), p in portions.items() if s == t})
+        ub = b.step(y, tr.portions(t, preds))
+        assert_array_equal(ua, ub)
+    # an endless run keeps only what is still ahead
+    assert min(tr._sent) >= steps - 1 and len(tr._predicted) <= max(lags) + 3

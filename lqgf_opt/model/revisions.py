@@ -30,6 +30,7 @@ import numpy as np
 from ..exceptions import DimensionError, ForecastError, ValidationError
 from ._validate import as_number_array
 from .forecast import Forecast
+from .stationary import StationaryForecast
 
 __all__ = ["RevisionTracker", "portions_from_revisions"]
 
@@ -41,9 +42,11 @@ class RevisionTracker:
 
     Parameters
     ----------
-    forecast : Forecast
+    forecast : Forecast or StationaryForecast
         The forecast model the controller was solved with.  Its declared
-        portions ``(t, tau)`` decide which revisions are handed on when.
+        portions ``(t, tau)`` (for a stationary forecast: its lags, the
+        portion of ``w_{tau + lag}`` revealed at ``tau``) decide which
+        revisions are handed on when.
     undeclared : {"defer", "error"}
         What to do with a revision of ``w_i`` at a ``tau`` where the model
         declares no portion of ``w_i``: hand it on with the next declared
@@ -64,19 +67,32 @@ class RevisionTracker:
     The result goes straight to ``OnlineController.step(y, tracker.portions(t, predictions))``.
     """
 
-    def __init__(self, forecast: Forecast, *, undeclared: str = "defer") -> None:
-        if not isinstance(forecast, Forecast):
-            raise ValidationError(f"forecast: expected a Forecast, found {type(forecast).__name__}")
+    def __init__(self, forecast: Forecast | StationaryForecast, *, undeclared: str = "defer") -> None:
+        if not isinstance(forecast, (Forecast, StationaryForecast)):
+            raise ValidationError(
+                f"forecast: expected a Forecast or a StationaryForecast, found {type(forecast).__name__}"
+            )
         if undeclared not in _UNDECLARED:
             raise ValidationError(f"undeclared: must be one of {list(_UNDECLARED)}, found {undeclared!r}")
         self.forecast = forecast
         self.undeclared = undeclared
-        self._T, self._n = forecast.T, forecast.n
-        # declared reveal times: at step tau, the indices i with a portion (i, tau)
-        self._declared: list[list[int]] = [[] for _ in range(self._T)]
-        for i, tau in zip(forecast.t.tolist(), forecast.tau.tolist()):
-            self._declared[tau].append(i)
+        self._n = forecast.n
+        if isinstance(forecast, StationaryForecast):
+            # infinite horizon: at step tau, w_{tau + lag} for every declared lag
+            self._T: int | None = None
+            self._lags = [int(lag) for lag in forecast.lags.tolist()]
+        else:
+            self._T = forecast.T
+            # declared reveal times: at step tau, the indices i with a portion (i, tau)
+            self._declared: list[list[int]] = [[] for _ in range(self._T)]
+            for i, tau in zip(forecast.t.tolist(), forecast.tau.tolist()):
+                self._declared[tau].append(i)
         self.reset()
+
+    def _declared_at(self, tau: int) -> list[int]:
+        if self._T is None:
+            return [tau + lag for lag in self._lags]
+        return self._declared[tau]
 
     def reset(self, batch: int | None = None) -> None:
         """Start a new run at ``tau = 0``: no prediction yet (all zero, the prior mean).
@@ -112,7 +128,8 @@ class RevisionTracker:
         Parameters
         ----------
         tau : int
-            The current step; steps must come in order 0, 1, ..., T-1.
+            The current step; steps must come in order 0, 1, ..., T-1 (without
+            end for a stationary forecast).
         predictions : mapping int -> array_like, shape (n,) or (batch, n), optional
             The forecaster's current prediction of ``w_i`` for each ``i`` it
             publishes.  A disturbance it does not mention keeps its previous
@@ -138,15 +155,19 @@ class RevisionTracker:
                 f"tau: expected step {self._tau} (steps come in order from 0; call reset() to restart), "
                 f"found {tau!r}"
             )
-        if self._tau >= self._T:
+        if self._T is not None and self._tau >= self._T:
             raise ForecastError(f"tau: the horizon T={self._T} is reached; call reset()")
         tau = int(tau)
-        declared = self._declared[tau]
+        declared = self._declared_at(tau)
+        if self._T is None:  # an endless run: forget disturbances that are past
+            for store in (self._predicted, self._sent):
+                for i in [i for i in store if i < tau]:
+                    del store[i]
         for i, value in (predictions or {}).items():
             if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
                 raise ForecastError(f"predictions: key {i!r} at step {tau} is not an integer index")
             i = int(i)
-            if i < tau or i >= self._T:
+            if i < tau or (self._T is not None and i >= self._T):
                 continue  # past disturbances are seen through y; beyond T they do not matter
             name = f"predictions[{i}] at step {tau}"
             arr = np.array(as_number_array(value, name), dtype=float)  # a copy: callers may reuse theirs
