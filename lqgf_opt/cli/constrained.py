@@ -72,7 +72,9 @@ def verify_or_exit(args, problem) -> int:
     from ._common import print_json
 
     try:
-        report = verify_constrained(problem, args.backend, progress=not args.json)
+        prog = getattr(args, "progress", None)
+        report = verify_constrained(problem, args.backend,
+                                    progress=bool(prog) if prog is not None else sys.stderr.isatty())
     except InfeasibleError as exc:
         return _fail(str(exc), EXIT_INFEASIBLE)
     if args.json:

@@ -192,10 +192,9 @@ def verify_constrained(
     from .means import solve_mean_program
 
     tol = {**CONSTRAINED_TOLERANCES, **(tolerances or {})}
-    if backends == "all":
-        backends = ("cvxpy", "casadi")
-    elif isinstance(backends, str):
+    if isinstance(backends, str):
         backends = (backends,)
+    backends = tuple(dict.fromkeys(b for x in backends for b in (("cvxpy", "casadi") if x == "all" else (x,))))
 
     def say(msg):
         if progress:
