@@ -42,6 +42,7 @@ Metrics judge an error against the scale of the whole quantity (see
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from itertools import combinations
@@ -475,10 +476,10 @@ def _verify_with_means(problem, backends, solvers, solution, tolerances, progres
     zero = problem.with_system(problem.system.with_means())
     rep = verify(zero, backends, solvers=solvers, tolerances=tolerances, progress=progress)
     sol = solve(problem) if solution is None else solution
-    rep.checks.extend(mean_checks(problem, sol))
-    rep.attribution = attribute(rep.checks, [f"{b}/{s}" for b, s in select_routes(backends, solvers)])
-    rep.closed_form_cost = float(sol.cost.total)
-    return rep
+    checks = list(rep.checks) + mean_checks(problem, sol)
+    labels = [f"{b}/{s}" for b, s in select_routes(backends, solvers)]
+    return dataclasses.replace(rep, checks=checks, attribution=attribute(checks, labels),
+                               closed_form_cost=float(sol.cost.total))
 
 
 def verify(
