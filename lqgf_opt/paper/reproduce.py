@@ -3,6 +3,8 @@
 Writes into the output folder:
 
 - ``fig1_scalar.{png,pdf,json}`` and ``fig2_robot*.{png,pdf,json}``;
+- ``fig_constrained_*.{png,pdf,json}``: the section "Beyond the paper: constraints"
+  (:mod:`.constrained_experiments`, :mod:`.constrained_claims`);
 - ``claims.json``: every claim and erratum with its numbers (machine-readable);
 - ``REPORT.md``: the human report.
 
@@ -16,13 +18,18 @@ import json
 import platform
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from .claims import ClaimResult, run_claims
+from . import constrained_claims as cclaims
+from .claims import ClaimResult, _plain, run_claims
+from .constrained_experiments import run_experiments
+from .constrained_figures import constrained_figures
+from .constrained_report import constrained_section
+from .constrained_setup import ConstrainedSettings
 from .context import ROBOT_WEIGHTS, Context, Settings
 from .errata import collect_errata
 from .figures import fig2_data, figure1, figure2
@@ -37,6 +44,10 @@ class Reproduction:
     errata: list[dict[str, Any]]
     figures: list[Path]
     elapsed_s: float
+    findings: list[dict[str, Any]] = field(default_factory=list)
+    section: list[str] = field(default_factory=list)
+    constrained_settings: ConstrainedSettings | None = None
+    constrained_timing: dict[str, Any] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
@@ -100,12 +111,37 @@ def reproduce(out: str | Path = "reproduction", *, quick: bool = False, workers:
         stem = "fig2_robot" if i == 0 else f"fig2_robot_{_slug(weights)}"
         figures += figure2(data, out, mc_points if i == 0 else (), label=weights, stem=stem)
     errata = collect_errata(ctx)
+    extra = _constraints_section(out, quick, workers, progress) if cclaims.CONSTRAINED_CLAIMS else {}
+    claims += extra.get("claims", [])
+    figures += extra.get("figures", [])
     elapsed = time.perf_counter() - t0
-    rep = Reproduction(out, claims, errata, figures, elapsed)
+    rep = Reproduction(out, claims, errata, figures, elapsed, extra.get("findings", []),
+                       extra.get("section", []), extra.get("settings"), extra.get("timing", {}))
     _write_json(rep, settings, ctx)
     _write_report(rep, settings, ctx)
     progress(f"done: {sum(c.passed for c in claims)}/{len(claims)} claims PASS; report in {out / 'REPORT.md'}")
     return rep
+
+
+def _constraints_section(out: Path, quick: bool, workers: int, progress) -> dict[str, Any]:
+    """Run the constraint experiments; their claims, findings, figures and report lines.
+
+    Skipped when there are no constrained claims (tests of the paper's part
+    empty :data:`.constrained_claims.CONSTRAINED_CLAIMS`).
+    """
+    cs = ConstrainedSettings.make(quick=quick)
+    t0 = time.perf_counter()
+    progress(f"Beyond the paper: constraints ({cs.describe()})")
+    res = run_experiments(cs, workers=workers, progress=progress)
+    claims = cclaims.run_constrained_claims(res, cs)
+    findings = cclaims.findings(res, cs)
+    progress("constraints: figures")
+    figures, fig_errors = constrained_figures(res, cs, out)
+    timing = dict(res["timing"], total_wall_s=round(time.perf_counter() - t0, 2))
+    res = dict(res, timing=timing)
+    section = constrained_section(claims, findings, res, cs, _fmt, fig_errors)
+    return {"claims": claims, "findings": findings, "figures": figures, "section": section,
+            "settings": cs, "timing": timing}
 
 
 def _write_json(rep: Reproduction, settings: Settings, ctx: Context) -> None:
@@ -113,13 +149,16 @@ def _write_json(rep: Reproduction, settings: Settings, ctx: Context) -> None:
         "summary": {"claims": len(rep.claims), "passed": sum(c.passed for c in rep.claims),
                     "failed": [c.id for c in rep.claims if not c.passed],
                     "errata": len(rep.errata), "all_passed": rep.passed},
-        "settings": asdict(settings) | {"workers": None},
+        "settings": asdict(settings) | {"workers": None} | (
+            {"constrained": asdict(rep.constrained_settings)} if rep.constrained_settings else {}),
         "claims": [c.to_json() for c in rep.claims],
+        "findings": _plain(rep.findings),
         "errata": rep.errata,
         "figures": sorted(p.name for p in rep.figures),
         # not part of the reproducible numbers:
         "run": {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                "elapsed_s": round(rep.elapsed_s, 2), "timings_s": ctx.timings, "workers": settings.workers,
+                "elapsed_s": round(rep.elapsed_s, 2), "timings_s": ctx.timings,
+                "constrained_timing_s": rep.constrained_timing, "workers": settings.workers,
                 "environment": environment()},
     }
     (rep.out / "claims.json").write_text(json.dumps(payload, indent=1, sort_keys=False) + "\n")
@@ -147,6 +186,8 @@ def _write_report(rep: Reproduction, settings: Settings, ctx: Context) -> None:
           f"in {rep.elapsed_s:.1f} s. Conventions and derivations: `docs/theory.md`.", ""]
     L += ["## Claims", "", "| | id | source | claim | check | measured |", "|---|---|---|---|---|---|"]
     for c in rep.claims:
+        if c.id.startswith("constrained-"):  # in their own section below
+            continue
         measured = c.error.splitlines()[0] if c.error else _fmt(c.measured)
         cell = lambda s: s.replace("|", "\\|").replace("\n", " ")
         L.append(f"| {'PASS' if c.passed else '**FAIL**'} | `{c.id}` | {cell(c.source)} | {cell(c.statement)} | "
@@ -163,6 +204,7 @@ def _write_report(rep: Reproduction, settings: Settings, ctx: Context) -> None:
     for w in list(ROBOT_WEIGHTS)[1:]:
         L += [f"Fig. 2 with Eq. 27 taken as {w}:", "", f"![Fig. 2, {w}](fig2_robot_{_slug(w)}.png)", ""]
     L += ["Each figure has a `.pdf` and a `.json` of its plotted numbers beside it.", ""]
+    L += rep.section
     L += ["## Errata and ambiguities", "",
           "Found by deriving every recursion from the dynamic program and comparing with the printed "
           "equations; the evidence is computed on the paper's own examples.", ""]
