@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import lqgf_opt.paper.claims as claims_mod
+import lqgf_opt.paper.constrained_claims as cclaims_mod
 import lqgf_opt.paper.errata as errata_mod
 import lqgf_opt.paper.reproduce as repro_mod
 from lqgf_opt.paper.claims import CLAIMS, Claim, run_claims
@@ -68,6 +69,7 @@ def test_reproduce_reports_fail_and_exits_nonzero(tmp_path, monkeypatch):
     monkeypatch.setattr(claims_mod, "CLAIMS", CHEAP[:1] + [Claim("always-false", "test", "s", "m", wrong)])
     monkeypatch.setattr(errata_mod, "ERRATA", [])
     monkeypatch.setattr(repro_mod, "ROBOT_WEIGHTS", {"Q=I, R=I": None})
+    monkeypatch.setattr(cclaims_mod, "CONSTRAINED_CLAIMS", [])  # no constraint section: keeps this fast
     rep = repro_mod.reproduce(tmp_path, quick=True, workers=1, log=lambda m: None)
     assert not rep.passed
     text = (tmp_path / "REPORT.md").read_text()
@@ -89,14 +91,28 @@ def test_quick_reproduction_end_to_end(tmp_path):
     for stem in ("fig1_scalar", "fig2_robot", "fig2_robot_q_diag_1_1_0_0___r_i", "fig2_robot_q_diag_1_1_0_0___r_0_01_i"):
         for ext in ("png", "pdf", "json"):
             assert (tmp_path / f"{stem}.{ext}").stat().st_size > 0, f"{stem}.{ext}"
+    for stem in ("calibration", "price", "lead", "energy", "baselines"):
+        for ext in ("png", "pdf", "json"):
+            assert (tmp_path / f"fig_constrained_{stem}.{ext}").stat().st_size > 0, f"{stem}.{ext}"
     data = json.loads((tmp_path / "claims.json").read_text())
-    assert {c["id"] for c in data["claims"]} == {c.id for c in CLAIMS}
+    constrained = {c.id for c in cclaims_mod.CONSTRAINED_CLAIMS}
+    assert len(constrained) == 10 and all(i.startswith("constrained-") for i in constrained)
+    assert {c["id"] for c in data["claims"]} == {c.id for c in CLAIMS} | constrained
     assert all(c["passed"] for c in data["claims"]), [c["id"] for c in data["claims"] if not c["passed"]]
     assert len(data["errata"]) == len(errata_mod.ERRATA) and not any(e["error"] for e in data["errata"])
     fig1 = json.loads((tmp_path / "fig1_scalar.json").read_text())
     assert len(fig1["rows"]["R=1"]["N0"]) == 210 and np.isclose(fig1["rows"]["R=1"]["P"][0], (1 + 5 ** 0.5) / 2)
+    assert [f["id"] for f in data["findings"]] == ["constrained-finding-forecast-value", "constrained-finding-saturated"]
+    assert not any(f["error"] for f in data["findings"])
+    assert data["settings"]["constrained"]["quick"] and data["run"]["constrained_timing_s"]["points"] > 0
     report = (tmp_path / "REPORT.md").read_text()
     assert "## Errata and ambiguities" in report and "## Environment" in report and "FAIL" not in report
+    section = report[report.index("## Beyond the paper: constraints"):report.index("## Errata and ambiguities")]
+    assert "**10 of 10 constrained claims PASS.**" in section
+    for head in ("### 1. Calibration", "### 2. Price", "### 3. Lead time", "### 4. Energy frontier",
+                 "### 5. Baselines", "### Findings", "![fig_constrained_energy](fig_constrained_energy.png)"):
+        assert head in section, head
+    assert "Table not available" not in section and "figure not drawn" not in section
 
 
 @pytest.mark.slow
@@ -111,4 +127,6 @@ def test_two_quick_runs_give_identical_claims(tmp_path):
         data = json.loads((out / "claims.json").read_text())
         data.pop("run")  # date and timings only
         outs.append(data)
+    # the constraint section too (its grid points run in 2 processes, then in 1)
+    assert sum(c["id"].startswith("constrained-") for c in outs[0]["claims"]) == 10 and outs[0]["findings"]
     assert outs[0] == outs[1]

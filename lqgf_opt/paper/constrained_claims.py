@@ -267,7 +267,7 @@ def dual_kink(budget: list, dual: list, active: list) -> float | None:
         f"Below E0 every budget binds (the policy's exact energy equals the budget to "
         f"{CTOL['budget']:g}) and costs something (J_c - J* > {EQUAL_RTOL:g} J*); above E0 none binds "
         "(energy below the budget, J_c = J*): the kink lies between the grid's last binding and first "
-        "slack budget, which bracket E0. The zero of the multiplier dJ_c/dc, extrapolated from the two "
+        "slack budget, which bracket E0. The zero of the multiplier -dJ_c/dc, extrapolated from the two "
         "binding budgets nearest E0, is reported.")
 def _energy_kink(res: dict, cs: ConstrainedSettings):
     t = energy_table(res, cs)
