@@ -25,12 +25,12 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-def solve_or_exit(problem, backend: str = "cvxpy"):
+def solve_or_exit(problem, backend: str = "cvxpy", options: dict | None = None):
     """(solution, 0) or (None, exit status) after printing the failure on stderr."""
     from ..constrained import solve_constrained
 
     try:
-        return solve_constrained(problem, backend=backend), 0
+        return solve_constrained(problem, backend=backend, options=options), 0
     except InfeasibleError as exc:
         return None, _fail(str(exc), EXIT_INFEASIBLE)
     except SolverError as exc:

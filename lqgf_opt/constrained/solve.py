@@ -44,6 +44,40 @@ def _conflicts(prog, y: np.ndarray) -> list[tuple[int, Any, float]]:
     return out
 
 
+#: Constraints whose largest certificate weight is at least this fraction of
+#: the largest are the first candidates for the conflict.  An interior-point
+#: certificate is not sparse (constraints that play no part can carry a few
+#: per cent), so the candidates are then confirmed by solving them alone.
+CERTIFICATE_RTOL = 0.1
+
+
+def _isolate(st, cons, conflicts, options) -> tuple[list, bool]:
+    """The smallest certificate-ordered set of constraints that is infeasible on its own.
+
+    Returns (positions, confirmed); ``confirmed`` is False if even all of the
+    certificate's constraints together solve (then every weighted one is named).
+    """
+    from ..stacked.conic import build_conic, solve_conic_clarabel
+
+    best: dict[int, float] = {}
+    for pos, _step, w in conflicts:
+        best[pos] = max(best.get(pos, 0.0), w)
+    order = sorted(best, key=lambda p: -best[p])
+    if not order:
+        return [], False
+    top = best[order[0]]
+    k = sum(1 for p in order if best[p] >= CERTIFICATE_RTOL * top)
+    while k <= len(order):
+        subset = sorted(order[:k])
+        prog = build_conic(st, [cons[p] for p in subset])
+        out = solve_conic_clarabel(prog.P, prog.A, prog.b, prog.cones, options=options,
+                                   label="conflict check")
+        if out.status == "infeasible":
+            return subset, True
+        k += 1
+    return sorted(order), False
+
+
 def _infeasible_message(problem: Problem, conflicts: list, label: str) -> str:
     cons = problem.constraints
     if not conflicts:
@@ -141,8 +175,16 @@ def solve_constrained(
                                         label="clarabel certificate")
             y, source = cert.y, f"{out.label}; certificate from Clarabel's API on the same data"
         conflicts = _conflicts(prog, y)
-        named = [(cons[p].index, s, w) for p, s, w in conflicts]
-        raise InfeasibleError(_infeasible_message(problem, conflicts, source), named)
+        subset, confirmed = _isolate(st, cons, conflicts, options)
+        keep = set(subset)
+        top = {p: max(w for q, _, w in conflicts if q == p) for p in keep}
+        # steps of the named constraints that carry a share of their weight
+        named_steps = [(p, s_, w) for p, s_, w in conflicts
+                       if p in keep and w >= CERTIFICATE_RTOL * top[p]]
+        if confirmed:
+            source += "; the named constraints alone are infeasible (checked)"
+        named = [(cons[p].index, s_, w) for p, s_, w in named_steps]
+        raise InfeasibleError(_infeasible_message(problem, named_steps, source), named)
     if out.status != "optimal" or out.v is None:
         raise SolverError(f"{out.label}: the constrained program was not solved: status "
                           f"{out.status!r} (solver status {out.solver_status!r}; attempts: "

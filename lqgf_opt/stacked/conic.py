@@ -42,8 +42,11 @@ CONSTRAINED_TOLERANCES = {
     "max_iter": 200,
 }
 #: Settings tried in turn over :data:`CONSTRAINED_TOLERANCES` when Clarabel
-#: stops short of ``Solved`` for accuracy reasons (not for infeasibility).
-CONSTRAINED_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {})
+#: stops short of ``Solved`` for accuracy reasons (not for infeasibility):
+#: less static regularisation, Clarabel's default, and last Clarabel's
+#: default tolerances (1e-8; costs then still agree to ~1e-8 relative).
+CONSTRAINED_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {},
+                        {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8, "tol_ktratio": 1e-6})
 
 _MAP = {
     "Solved": "optimal", "PrimalInfeasible": "infeasible", "AlmostPrimalInfeasible": "infeasible",

@@ -129,9 +129,9 @@ def _law_diff(a, b) -> float:
     return max(du, dc)
 
 
-def _constraint_checks(label: str, sol, tol: dict) -> list[Check]:
+def _constraint_checks(label: str, exact, tol: dict) -> list[Check]:
     checks = []
-    for vals in sol.exact.values:
+    for vals in exact.values:
         c = vals.constraint
         name = f"constraints[{c.index}]"
         if c.origin is not None:
@@ -188,6 +188,7 @@ def verify_constrained(
     from ..closed_form.solver import solve as solve_closed
     from ..constrained import solve_constrained
     from ..simulation.affine_response import affine_closed_loop
+    from ..simulation.violations import exact_constraint_values
     from ..stacked.constraints import constraint_rows, mean_layout
     from .means import solve_mean_program
 
@@ -240,7 +241,9 @@ def verify_constrained(
         checks.append(Check.upper(f"policy: {label} closed-loop inputs vs program responses",
                                   _law_diff(loop, prog), tol["policy_law"],
                                   "mean inputs and input covariances"))
-        checks.extend(_constraint_checks(label, sol, tol))
+        # recomputed from the runnable policy, not taken from the solution object
+        exact = exact_constraint_values(sol.policy(), problem, name=label)
+        checks.extend(_constraint_checks(label, exact, tol))
         checks.append(Check.lower(f"ordering: {label} (J_c - J*) / J*",
                                   (sol.cost.total - Jstar) / max(abs(Jstar), 1e-300), -tol["ordering"],
                                   f"J_c {sol.cost.total:.12g}, J* {Jstar:.12g}"))
