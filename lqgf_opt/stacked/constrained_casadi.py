@@ -15,11 +15,15 @@ CasADi's AD extracts ``A``, ``b``; the row order is that of
 are read with the same blocks.  ``compare_conic`` reports how far the two
 builds' data differ.
 
-CasADi-bundled solvers and second-order cones: the pip casadi wheel's conic
-plugins that accept SOC constraints are none of the QP plugins (qpoases,
-osqp, proxqp, piqp, qrqp, highs, ipqp take linear constraints only);
-``superscs`` takes cones but is refused by this package (it reported success
-on wrong answers).  Clarabel therefore solves the CasADi-built data through
+CasADi-bundled solvers and second-order cones (casadi 3.8.2 pip wheel, tried
+on min |x - (2, 2)|^2 s.t. ||x|| <= 1, the cone passed as CasADi's psd
+constraint ``soc(x, 1)``): ``superscs`` returns the right point (0.7071,
+0.7071) to its default 1e-6, but is refused by this package (it has reported
+success on wrong answers, see :mod:`.casadi_backend`); ``osqp`` accepts the
+cone, *ignores* it and reports success at (2, 2), a wrong answer; piqp,
+proxqp, qpoases, qrqp, highs, ipqp, hpipm, daqp, clp, cbc and fatrop refuse
+cones ("psd_support").  No CasADi plugin with cone support is built into the
+wheel's Clarabel.  Clarabel therefore solves the CasADi-built data through
 its own API.
 """
 
