@@ -13,6 +13,7 @@ from .exceptions import (
     MissingDependencyError,
     OutputError,
     ProblemFileError,
+    ProblemTooLargeError,
     SolverError,
     ValidationError,
 )
@@ -28,5 +29,5 @@ __all__ = [
     "LQGSystem", "Forecast", "Problem", "load_problem", "parse_problem", "solve",
     "Solution", "Cost", "OnlineController", "Policy",
     "LqgfError", "ValidationError", "DimensionError", "ForecastError",
-    "ProblemFileError", "OutputError", "SolverError", "MissingDependencyError", "__version__",
+    "ProblemFileError", "ProblemTooLargeError", "OutputError", "SolverError", "MissingDependencyError", "__version__",
 ]

@@ -16,6 +16,7 @@ __all__ = [
     "ForecastError",
     "ProblemFileError",
     "OutputError",
+    "ProblemTooLargeError",
     "SolverError",
     "MissingDependencyError",
 ]
@@ -43,6 +44,27 @@ class ProblemFileError(ValidationError):
 
 class OutputError(LqgfError, OSError):
     """An output file or folder cannot be created or written."""
+
+
+class ProblemTooLargeError(ValidationError):
+    """A computation would need more memory than is available (refused before it starts).
+
+    Attributes
+    ----------
+    estimate : object
+        The size estimate (e.g. :class:`lqgf_opt.stacked.SizeEstimate`).
+    largest_T : int or None
+        The largest horizon of the same problem shape that fits.
+    available : int or None
+        Bytes that were available.
+    """
+
+    def __init__(self, message: str, *, estimate=None, largest_T: int | None = None,
+                 available: int | None = None) -> None:
+        super().__init__(message)
+        self.estimate = estimate
+        self.largest_T = largest_T
+        self.available = available
 
 
 class SolverError(LqgfError, RuntimeError):

@@ -63,7 +63,7 @@ def test_three_routes_agree(three_solves):
         assert_allclose(r.Phi_u, ref.Phi_u, rtol=0, atol=1e-7 * np.abs(ref.Phi_u).max())
         assert_allclose(r.P, ref.P, rtol=0, atol=1e-8 * np.abs(ref.P).max())
         assert r.build_s >= 0 and r.solve_s >= 0
-    assert "solver_res_primal" in ref.residuals and "solver_r_prim" in results[1].residuals
+    assert "solver_res_primal" in ref.residuals and "solver_res_primal" in results[1].residuals
 
 
 def test_result_accounting(three_solves, tv_problem):
@@ -100,11 +100,14 @@ def test_without_probes_the_primitives_are_unchanged(three_solves, tv_problem):
 
 
 def test_non_optimal_status_raises_naming_it():
+    # without the polish, which would certify these inaccurate points
+    # (tests/test_stacked_contract.py)
     st = build_structure(load_problem(EXAMPLES / "scalar_R1.json"))
-    with pytest.raises(SolverError, match="optimal_inaccurate"):
-        solve_cvxpy(st, solver_options=IMPOSSIBLE)
+    with pytest.raises(SolverError, match="status 'inaccurate'.*AlmostSolved") as err:
+        solve_cvxpy(st, solver_options=IMPOSSIBLE, polish=False)
+    assert err.value.status == "inaccurate" and err.value.solution.raw_status == "AlmostSolved"
     with pytest.raises(SolverError, match="AlmostSolved"):
-        solve_casadi(st, ("clarabel",), clarabel_options=IMPOSSIBLE)
+        solve_casadi(st, ("clarabel",), clarabel_options=IMPOSSIBLE, polish=False)
     with pytest.raises(SolverError, match="max iterations"):
         solve_casadi(st, ("piqp",), qp_options={"piqp": {"max_iter": 1}})
 

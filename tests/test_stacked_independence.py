@@ -30,7 +30,7 @@ ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.p
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",
-               "functools", "itertools", "collections"}
+               "functools", "itertools", "collections", "os", "sys", "types"}
 
 
 def _module_name(path: Path) -> str:

@@ -6,6 +6,44 @@ portions revealed so far); the unknowns are the closed-loop responses of x
 and u to the primitive random vectors.  See :mod:`lqgf_opt.stacked.structure`
 for the formulation.
 
+The backend contract
+--------------------
+Every solve goes through one data object and one status vocabulary:
+
+* :class:`~lqgf_opt.stacked.conic.ConicData`: ``minimise 1/2 x'Px + q'x + c``
+  subject to ``A x + s = b``, ``s`` in a product of :class:`Cone` s (``zero``,
+  ``nonneg``, ``soc``), in row order, with labelled row blocks.  The
+  objective is the expected cost itself (``P = 2 H``); ``scale`` is the one
+  factor every backend applies to ``P`` and ``q`` before its solver, and
+  multipliers come back unscaled, in the convention ``P x + q + A'y = 0``.
+  :meth:`StackedStructure.conic` is the program's data;
+  :meth:`ConicData.with_rows` appends cone rows (chance constraints as
+  second-order cones on :meth:`StackedStructure.x_index` /
+  :meth:`~StackedStructure.u_index` positions, budgets).
+* ``solve(data, options) -> ConicSolution`` per solver backend:
+  :func:`~lqgf_opt.stacked.clarabel_qp.solve_clarabel` (Clarabel's API; zero,
+  nonneg, soc) and :func:`~lqgf_opt.stacked.casadi_backend.solve_casadi_plugin`
+  (CasADi's bundled QP plugins, PIQP by default; zero, nonneg).  The status
+  is one of :data:`STATUSES`: ``optimal``, ``infeasible``, ``unbounded``,
+  ``inaccurate``, ``failed``; the solver's own status, every attempt and the
+  reason are kept beside it.  A backend never raises on a bad status.
+* :data:`ROUTES`: the one table of routes (modelling layer + solver backend)
+  that ``lqgf verify``, the CLI and the tests iterate; :func:`solve_route`
+  runs one (build, solve, KKT polish, read-off) and raises
+  :class:`~lqgf_opt.SolverError` with ``.status`` unless ``optimal``.
+  The CVXPY route writes the data as CVXPY expressions
+  (:func:`~lqgf_opt.stacked.cvxpy_backend.conic_to_cvxpy`) and hands CVXPY's
+  compilation to Clarabel; the CasADi routes rebuild every coefficient in
+  CasADi and extract the data by AD.
+* :func:`estimate_size` bounds the unknowns, nonzeros and peak memory of a
+  route *before* anything is built; :func:`check_size` refuses with
+  :class:`~lqgf_opt.ProblemTooLargeError` (naming the largest horizon that
+  fits) unless ``force=True``.
+* ``progress=``: every long call takes an optional callback of
+  :class:`~lqgf_opt.stacked.progress.ProgressEvent` (building, solving,
+  attempt number, iterations, polish); library calls are quiet by default,
+  :func:`~lqgf_opt.stacked.progress.stderr_progress` prints to stderr.
+
 This subpackage never imports the closed-form recursion (Riccati, Kalman,
 coupling, the closed-form solver or its Solution); ``tests/test_stacked_independence.py``
 reads its imports to make sure.
@@ -27,15 +65,21 @@ from ..exceptions import ValidationError
 from ..model.forecast import Forecast
 from ..model.problem import Problem
 from ..model.system import LQGSystem
+from .conic import STATUSES, Cone, ConicData, ConicSolution
+from .progress import ProgressEvent, stderr_progress
 from .result import StackedResult
+from .routes import DEFAULT_ROUTES, ROUTES, Route, get_route, routes_for, solve_route
+from .size import SizeEstimate, check_size, estimate_size
 from .structure import GROUP_KINDS, StackedStructure, build_structure, psd_factor
 
 __all__ = [
-    "BACKENDS", "GROUP_KINDS", "StackedResult", "StackedStructure", "build_structure",
-    "psd_factor", "solve_stacked",
+    "BACKENDS", "DEFAULT_ROUTES", "GROUP_KINDS", "ROUTES", "STATUSES", "Cone", "ConicData",
+    "ConicSolution", "ProgressEvent", "Route", "SizeEstimate", "StackedResult", "StackedStructure",
+    "build_structure", "check_size", "estimate_size", "get_route", "psd_factor", "routes_for",
+    "solve_route", "solve_stacked", "stderr_progress",
 ]
 
-#: Modelling layers of :func:`solve_stacked`.
+#: Modelling layers of :func:`solve_stacked` (the first half of a route name).
 BACKENDS = ("cvxpy", "casadi")
 
 
@@ -47,8 +91,11 @@ def solve_stacked(
     solver: str = "clarabel",
     probes: bool = False,
     options: dict[str, Any] | None = None,
+    polish: bool = True,
+    progress=None,
+    force: bool = False,
 ) -> StackedResult:
-    """Solve the stacked program of a problem.
+    """Solve the stacked program of a problem on one route.
 
     Parameters
     ----------
@@ -59,7 +106,7 @@ def solve_stacked(
         Modelling layer.  ``"cvxpy"`` always solves with Clarabel.
     solver : str
         With ``backend="casadi"``: ``"clarabel"`` (Clarabel's own API on the
-        matrices CasADi extracted) or a bundled CasADi QP plugin from
+        data CasADi extracted) or a bundled CasADi QP plugin from
         :data:`lqgf_opt.stacked.casadi_backend.QP_SOLVERS`, e.g. ``"piqp"``.
     probes : bool
         Add probe columns so that the result carries full N_0 matrices and
@@ -67,6 +114,12 @@ def solve_stacked(
     options : dict, optional
         Solver options (Clarabel settings for Clarabel, plugin options for a
         CasADi plugin).
+    polish : bool
+        KKT polish of the equality-constrained QP (see :mod:`.polish`).
+    progress : callable, optional
+        Progress events (see :mod:`.progress`); quiet by default.
+    force : bool
+        Skip the memory check of :func:`check_size`.
 
     Returns
     -------
@@ -76,6 +129,8 @@ def solve_stacked(
     ------
     SolverError
         The solver did not report an optimal solution (the message names the status).
+    ProblemTooLargeError
+        The estimated peak memory exceeds the available memory (unless ``force``).
     ValidationError
         Unknown backend or solver.
     MissingDependencyError
@@ -91,15 +146,21 @@ def solve_stacked(
     """
     if backend not in BACKENDS:
         raise ValidationError(f"backend: must be one of {list(BACKENDS)}, found {backend!r}")
-    st = build_structure(system, forecast, probes=probes)
-    if backend == "cvxpy":
-        if solver != "clarabel":
-            raise ValidationError(f"solver: the cvxpy backend solves with 'clarabel', found {solver!r}")
-        from .cvxpy_backend import solve_cvxpy
+    if backend == "cvxpy" and solver != "clarabel":
+        raise ValidationError(f"solver: the cvxpy backend solves with 'clarabel', found {solver!r}")
+    if backend == "casadi":
+        from .casadi_backend import check_solver_name
 
-        return solve_cvxpy(st, solver_options=options)
-    from .casadi_backend import solve_casadi
-
-    if solver == "clarabel":
-        return solve_casadi(st, ("clarabel",), clarabel_options=options)[0]
-    return solve_casadi(st, (solver,), qp_options=options)[0]
+        check_solver_name(solver)
+    route = get_route(f"{backend}/{solver}")
+    if isinstance(system, Problem):
+        if forecast is not None:
+            raise TypeError("solve_stacked(problem) takes no separate forecast")
+        problem = system
+    else:
+        if forecast is None:
+            raise TypeError("solve_stacked(system, forecast): forecast is required")
+        problem = Problem(system, forecast)
+    check_size(problem, probes=probes, routes=(route.name,), force=force, progress=progress)
+    st = build_structure(problem, probes=probes)
+    return solve_route(st, route, options=options, polish=polish, progress=progress)

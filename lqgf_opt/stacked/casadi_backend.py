@@ -12,32 +12,34 @@ slabs::
 
 (S: 0/1 column selections, Shift(A)_t: block (s+1, s) = A_s, Gblk: covariance
 square roots placed by group).  The QP data are extracted once, sparsely, by
-CasADi's AD (Jacobian of the constraints, Hessian of f) and then solved
+CasADi's AD (Jacobian of the constraints, Hessian of f) as
+:class:`~.conic.ConicData` (:func:`build_casadi`), and then solved
 
-* by Clarabel through its own Python API (:func:`.clarabel_qp.solve_qp`), and
+* by Clarabel through its own Python API (:func:`.clarabel_qp.solve_clarabel`), and
 * by a QP plugin bundled with the pip casadi wheel, PIQP by default (a sparse
   proximal interior-point method).  ``superscs`` is refused (it has reported
   success on wrong answers) and so is ``ipqp`` (it reported success with a
-  NaN solution on the scalar example in our trials).
+  NaN solution on the scalar example in our trials).  The plugins take zero and
+  nonnegative cones, not second-order ones (:func:`solve_casadi_plugin`).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 
 from ..exceptions import SolverError, ValidationError, missing_dependency
-from .clarabel_qp import solve_qp
-from .result import StackedResult, check_solution, kkt_residuals, make_result
+from .conic import ConicData, ConicSolution
+from .progress import ProgressCallback, emit
+from .result import StackedResult
 from .structure import NOISE, StackedStructure, psd_factor
 
 __all__ = [
-    "CasadiQP", "QP_SOLVERS", "build_casadi", "check_solver_name", "compare_with_structure",
-    "solve_casadi",
+    "QP_SOLVERS", "build_casadi", "check_solver_name", "compare_with_structure", "solve_casadi",
+    "solve_casadi_plugin",
 ]
 
 #: Bundled CasADi QP plugins accepted here, with tight tolerances.  PIQP is the
@@ -77,31 +79,8 @@ def _to_scipy(D) -> sp.csc_matrix:
     return sp.csc_matrix(D.sparse())
 
 
-@dataclass(frozen=True, eq=False)
-class CasadiQP:
-    """QP data of the stacked program as extracted by CasADi.
-
-    ``minimise 1/2 z' Hess z  s.t.  A z = b`` (``Hess = 2 H``).
-
-    Attributes
-    ----------
-    Hess : scipy.sparse.csc_matrix, shape (nz, nz)
-    A : scipy.sparse.csc_matrix, shape (neq, nz)
-    b : ndarray, shape (neq,)
-    build_s : float
-        Expression building, AD and evaluation, in seconds.
-    timings : dict
-    """
-
-    Hess: sp.csc_matrix
-    A: sp.csc_matrix
-    b: np.ndarray
-    build_s: float
-    timings: dict
-
-
-def build_casadi(st: StackedStructure) -> CasadiQP:
-    """Build the program as CasADi SX expressions and extract its QP data.
+def build_casadi(st: StackedStructure) -> ConicData:
+    """Build the program as CasADi SX expressions and extract its conic data.
 
     Parameters
     ----------
@@ -109,7 +88,11 @@ def build_casadi(st: StackedStructure) -> CasadiQP:
 
     Returns
     -------
-    CasadiQP
+    ConicData
+        ``P`` is CasADi's Hessian of the cost (``2 H``), ``A, b`` its
+        Jacobian of the constraints and their value at zero, one zero cone;
+        ``meta`` holds ``build_s`` and the ``timings`` of expression
+        building, AD and evaluation.
 
     Raises
     ------
@@ -188,12 +171,16 @@ def build_casadi(st: StackedStructure) -> CasadiQP:
     Hess = _to_scipy(Hh)
     b = -np.asarray(g0, dtype=float).ravel()
     t3 = time.perf_counter()
-    return CasadiQP(Hess=Hess, A=A, b=b, build_s=t3 - t0,
-                    timings={"expressions_s": t1 - t0, "ad_s": t2 - t1, "evaluate_s": t3 - t2})
+    return ConicData.create(
+        Hess, np.zeros(st.nz), A, b, [("zero", A.shape[0])],
+        blocks=[("dynamics, purified outputs and policy", 0, A.shape[0])],
+        meta={"built_by": "casadi", "build_s": t3 - t0,
+              "timings": {"expressions_s": t1 - t0, "ad_s": t2 - t1, "evaluate_s": t3 - t2}},
+    )
 
 
-def compare_with_structure(st: StackedStructure, qp: CasadiQP) -> dict[str, float]:
-    """Largest entrywise differences between CasADi's QP data and :mod:`.structure`'s.
+def compare_with_structure(st: StackedStructure, qp: ConicData) -> dict[str, float]:
+    """Largest entrywise differences between CasADi's conic data and :mod:`.structure`'s.
 
     Returns
     -------
@@ -212,7 +199,7 @@ def compare_with_structure(st: StackedStructure, qp: CasadiQP) -> dict[str, floa
     return {
         "A": rel(qp.A, A),
         "b": float(np.max(np.abs(qp.b - b), initial=0.0) / bscale),
-        "H": rel(0.5 * qp.Hess, H),
+        "H": rel(0.5 * qp.P, H),
     }
 
 
@@ -228,11 +215,65 @@ def check_solver_name(name: str) -> None:
         )
 
 
-def _solve_bundled(ca, qp: CasadiQP, name: str, options: dict | None):
-    check_solver_name(name)
-    if not ca.has_conic(name):
-        raise SolverError(f"casadi/{name}: the CasADi plugin {name!r} is not available in this casadi build")
-    opts = {key: (dict(val) if isinstance(val, dict) else val) for key, val in QP_SOLVERS[name].items()}
+def _plugin_status(success: bool, raw: str) -> str:
+    low = raw.lower()
+    if success:
+        return "optimal"
+    if "dual" in low and "infeas" in low or "unbounded" in low:
+        return "unbounded"
+    if "infeas" in low:
+        return "infeasible"
+    if "inaccurate" in low or "almost" in low:
+        return "inaccurate"
+    return "failed"
+
+
+def solve_casadi_plugin(
+    data: ConicData,
+    options: dict | None = None,
+    *,
+    plugin: str = "piqp",
+    progress: ProgressCallback | None = None,
+    route: str | None = None,
+) -> ConicSolution:
+    """Solve zero- and nonnegative-cone data with a QP plugin bundled with CasADi.
+
+    Parameters
+    ----------
+    data : ConicData
+        Zero cones become ``lba = uba = b`` rows, nonnegative cones ``A x <= b``.
+    options : dict, optional
+        Plugin options, merged over the tight defaults of :data:`QP_SOLVERS`
+        (plugin-specific dicts are merged key by key).
+    plugin : str
+        A name of :data:`QP_SOLVERS`.
+    progress : callable, optional
+    route : str, optional
+        Name in events (default ``"casadi/<plugin>"``).
+
+    Returns
+    -------
+    ConicSolution
+        Multipliers in the contract's convention (CasADi's ``lam_a``, which
+        satisfies ``P x + q + A' lam_a = 0``).
+
+    Raises
+    ------
+    ValidationError
+        Unknown or refused plugin, or second-order cones in the data.
+    SolverError
+        The plugin is not in this casadi build.
+    MissingDependencyError
+        casadi is missing.
+    """
+    ca = _casadi()
+    check_solver_name(plugin)
+    route = route or f"casadi/{plugin}"
+    if "soc" in data.cone_kinds:
+        raise ValidationError(f"{route}: CasADi QP plugins take no second-order cones")
+    if not ca.has_conic(plugin):
+        raise SolverError(f"{route}: the CasADi plugin {plugin!r} is not available in this casadi build")
+    opts = {key: (dict(val) if isinstance(val, dict) else val) for key, val in QP_SOLVERS[plugin].items()}
     for key, val in (options or {}).items():
         # plugin-specific dicts are merged, so one option does not drop the tolerances
         if isinstance(val, dict) and isinstance(opts.get(key), dict):
@@ -240,21 +281,31 @@ def _solve_bundled(ca, qp: CasadiQP, name: str, options: dict | None):
         else:
             opts[key] = val
     opts["error_on_fail"] = False
-    H = _dm(ca, qp.Hess)
-    A = _dm(ca, qp.A)
-    b = ca.DM(qp.b)
+    lba = np.full(data.shape[0], -np.inf)
+    uba = np.array(data.b, dtype=float)
+    for cone, rows in data.cone_slices():
+        if cone.kind == "zero":
+            lba[rows] = data.b[rows]
+    H = _dm(ca, data.P * data.scale)
+    A = _dm(ca, data.A)
     t0 = time.perf_counter()
-    solver = ca.conic("stacked", name, {"h": H.sparsity(), "a": A.sparsity()}, opts)
-    out = solver(h=H, g=ca.DM.zeros(qp.A.shape[1]), a=A, lba=b, uba=b)
+    emit(progress, route, "solve", t0, f"CasADi plugin {plugin}", attempt=1, attempts=1)
+    solver = ca.conic("stacked", plugin, {"h": H.sparsity(), "a": A.sparsity()}, opts)
+    out = solver(h=H, g=ca.DM(data.q * data.scale), a=A, lba=ca.DM(lba), uba=ca.DM(uba))
     solve_s = time.perf_counter() - t0
     stats = solver.stats()
-    status = str(stats.get("return_status", "unknown"))
-    if not stats.get("success", False):
-        raise SolverError(f"casadi/{name}: the QP solver failed with status {status!r}")
-    x = check_solution(np.asarray(out["x"]), f"casadi/{name}")
-    y = np.asarray(out["lam_a"], dtype=float).ravel()
+    raw = str(stats.get("return_status", "unknown"))
+    status = _plugin_status(bool(stats.get("success", False)), raw)
+    x = np.asarray(out["x"], dtype=float).ravel()
+    y = np.asarray(out["lam_a"], dtype=float).ravel() / data.scale
+    finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(y)))
+    reason = "" if status == "optimal" else f"the QP solver failed with status {raw!r}"
+    if status == "optimal" and not finite:
+        status, reason = "failed", "the QP solver reported success but returned non-finite values"
     iters = stats.get("iter_count", stats.get("n_iter", 0))
-    return x, y, status, solve_s, int(iters or 0)
+    return ConicSolution(status=status, raw_status=raw, x=x if finite else None, y=y if finite else None,
+                         iterations=int(iters or 0), solve_s=solve_s, attempts=(raw,),
+                         settings={k: v for k, v in opts.items() if k != "error_on_fail"}, reason=reason)
 
 
 def solve_casadi(
@@ -263,22 +314,27 @@ def solve_casadi(
     *,
     qp_options: dict | None = None,
     clarabel_options: dict | None = None,
-    qp: CasadiQP | None = None,
+    qp: ConicData | None = None,
+    polish: bool = True,
+    progress: ProgressCallback | None = None,
 ) -> list[StackedResult]:
-    """Build the program in CasADi once and solve it with each solver.
+    """Build the program in CasADi once and run the routes ``casadi/<solver>``.
 
     Parameters
     ----------
     st : StackedStructure
     solvers : sequence of str
-        ``"clarabel"`` (Clarabel's own API on CasADi's matrices) and/or one
-        of :data:`QP_SOLVERS` (a bundled CasADi plugin).
+        ``"clarabel"`` (Clarabel's own API on CasADi's data) and/or one of
+        :data:`QP_SOLVERS` (a bundled CasADi plugin).
     qp_options : dict, optional
         Extra options for the CasADi plugin (merged over the tight defaults).
     clarabel_options : dict, optional
-        Clarabel settings (see :func:`.clarabel_qp.solve_qp`).
-    qp : CasadiQP, optional
-        QP data from :func:`build_casadi` of the same structure, to reuse.
+        Clarabel settings (see :func:`.clarabel_qp.solve_clarabel`).
+    qp : ConicData, optional
+        Data from :func:`build_casadi` of the same structure, to reuse.
+    polish : bool
+        KKT polish (see :func:`lqgf_opt.stacked.routes.solve_route`).
+    progress : callable, optional
 
     Returns
     -------
@@ -288,7 +344,7 @@ def solve_casadi(
     Raises
     ------
     SolverError
-        A solver's status is not a success status; the message names it.
+        A solver's status is not ``optimal``; the message names it.
     ValidationError
         An unknown or refused solver name.
     MissingDependencyError
@@ -302,30 +358,15 @@ def solve_casadi(
     >>> [r.label for r in res]  # doctest: +SKIP
     ['casadi/clarabel', 'casadi/piqp']
     """
-    ca = _casadi()
+    from .routes import Modelled, solve_route
+
+    _casadi()
     for name in solvers:
         check_solver_name(name)
     if qp is None:
         qp = build_casadi(st)
-    H = 0.5 * qp.Hess
-    results = []
-    for name in solvers:
-        if name == "clarabel":
-            out = solve_qp(qp.Hess, np.zeros(st.nz), qp.A, qp.b, [("zero", qp.A.shape[0])],
-                           options=clarabel_options, label="casadi/clarabel", extra="casadi")
-            res = kkt_residuals(qp.A, qp.b, H, out.x, out.y)
-            res.update({f"solver_{k}": v for k, v in out.info.items()})
-            results.append(make_result(
-                st, out.x, backend="casadi", solver="clarabel", status=out.status,
-                build_s=qp.build_s, solve_s=out.solve_s, iterations=out.iterations,
-                residuals=res,
-                stats={**qp.timings, "attempts": list(out.attempts), "settings": dict(out.options)},
-            ))
-        else:
-            x, y, status, solve_s, iters = _solve_bundled(ca, qp, name, qp_options)
-            results.append(make_result(
-                st, x, backend="casadi", solver=name, status=status,
-                build_s=qp.build_s, solve_s=solve_s, iterations=iters,
-                residuals=kkt_residuals(qp.A, qp.b, H, x, y), stats=dict(qp.timings),
-            ))
-    return results
+    modelled = Modelled(data=qp, recover=lambda x, y: (x, y), build_s=float(qp.meta.get("build_s", 0.0)),
+                        timings=dict(qp.meta.get("timings", {})))
+    return [solve_route(st, f"casadi/{name}", polish=polish, progress=progress, modelled=modelled,
+                        options=clarabel_options if name == "clarabel" else qp_options)
+            for name in solvers]

@@ -1,27 +1,27 @@
-"""The stacked program in CVXPY, solved by Clarabel.
+"""The CVXPY modelling layer: CVXPY expressions over the structure's conic data.
 
-CVXPY is handed three big sparse objects from :mod:`.structure`: one stacked
-variable ``z``, the objective ``z' H z`` (``H`` block diagonal PSD, wrapped
-with ``psd_wrap`` so CVXPY passes it to Clarabel as the quadratic term instead
-of introducing auxiliary variables) and the equalities ``A_eq z == b_eq``.  A
-later constraint on the responses is one more CVXPY constraint on ``z``
-(see :meth:`StackedStructure.x_index` / :meth:`StackedStructure.u_index`).
+:func:`conic_to_cvxpy` writes any :class:`~.conic.ConicData` as a CVXPY
+problem: one stacked variable ``z``, the objective ``1/2 z' P z + q' z``
+(``P`` wrapped with ``psd_wrap`` so CVXPY passes it to the solver as the
+quadratic term instead of introducing auxiliary variables) and one
+constraint per cone block (``==`` on zero cones, ``<=`` on nonnegative ones,
+``cp.SOC`` on second-order ones).  The route ``cvxpy/clarabel``
+(:mod:`.routes`) compiles it with CVXPY and calls Clarabel through
+:func:`.clarabel_qp.solve_clarabel`, so the attempts, limits and divergence
+detection are those of every Clarabel route.
 """
 
 from __future__ import annotations
 
-import time
-import warnings
 from typing import Any
 
-import numpy as np
-
-from ..exceptions import SolverError, missing_dependency
-from .clarabel_qp import RETRY_STATUSES, attempt_options
-from .result import StackedResult, check_solution, kkt_residuals, make_result
+from ..exceptions import missing_dependency
+from .conic import ConicData
+from .progress import ProgressCallback
+from .result import StackedResult
 from .structure import StackedStructure
 
-__all__ = ["solve_cvxpy"]
+__all__ = ["conic_to_cvxpy", "solve_cvxpy"]
 
 
 def _cvxpy():
@@ -38,18 +38,60 @@ def _cvxpy():
     return cp
 
 
-def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None = None) -> StackedResult:
-    """Build the program in CVXPY and solve it with Clarabel.
+def conic_to_cvxpy(cp, data: ConicData):
+    """The CVXPY problem of conic data.
+
+    Parameters
+    ----------
+    cp : module
+        ``cvxpy``.
+    data : ConicData
+
+    Returns
+    -------
+    problem : cvxpy.Problem
+    z : cvxpy.Variable
+    constraints : list
+        One per cone of ``data.cones``, in row order (zero-dimensional cones skipped).
+    """
+    z = cp.Variable(data.nx, name="z")
+    obj = 0.5 * cp.quad_form(z, cp.psd_wrap(data.P * data.scale))
+    if data.q.any():
+        obj = obj + (data.q * data.scale) @ z
+    cons = []
+    for cone, rows in data.cone_slices():
+        if cone.dim == 0:
+            continue
+        A, b = data.A[rows], data.b[rows]
+        if cone.kind == "zero":
+            cons.append(A @ z == b)
+        elif cone.kind == "nonneg":
+            cons.append(A @ z <= b)
+        else:
+            cons.append(cp.SOC(b[0] - A[0] @ z, b[1:] - A[1:] @ z))
+    return cp.Problem(cp.Minimize(obj), cons), z, cons
+
+
+def solve_cvxpy(
+    st: StackedStructure,
+    *,
+    solver_options: dict[str, Any] | None = None,
+    polish: bool = True,
+    progress: ProgressCallback | None = None,
+) -> StackedResult:
+    """Run the route ``cvxpy/clarabel`` (see :func:`lqgf_opt.stacked.routes.solve_route`).
 
     Parameters
     ----------
     st : StackedStructure
         From :func:`lqgf_opt.stacked.build_structure`.
     solver_options : dict, optional
-        Clarabel settings passed through CVXPY over each attempt of
-        :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_ATTEMPTS` (the tolerances
-        of :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_TOLERANCES`; a second
-        attempt with less static regularisation if the first one stalls).
+        Clarabel settings over each attempt of
+        :data:`~lqgf_opt.stacked.clarabel_qp.CLARABEL_ATTEMPTS`.
+    polish : bool
+        KKT polish of the equality-constrained QP (default True).
+    progress : callable, optional
+        Progress events (quiet by default).
 
     Returns
     -------
@@ -59,9 +101,7 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     Raises
     ------
     SolverError
-        No attempt ends with CVXPY status ``optimal`` and Clarabel status
-        ``Solved`` (``optimal_inaccurate`` is rejected); the message names
-        every status.
+        The status is not ``optimal``; the message names every attempt's status.
     MissingDependencyError
         cvxpy or clarabel is missing (``pip install 'lqgf-opt[cvxpy]'``).
 
@@ -73,67 +113,6 @@ def solve_cvxpy(st: StackedStructure, *, solver_options: dict[str, Any] | None =
     >>> res.status  # doctest: +SKIP
     'optimal'
     """
-    cp = _cvxpy()
-    t0 = time.perf_counter()
-    A, b = st.equality()
-    H = st.objective()
-    t_struct = time.perf_counter() - t0
-    z = cp.Variable(st.nz, name="z")
-    eq = A @ z == b
-    prob = cp.Problem(cp.Minimize(cp.quad_form(z, cp.psd_wrap(H))), [eq])
-    t1 = time.perf_counter()
-    statuses: list[str] = []
-    compile_s = 0.0
-    for opts in attempt_options(solver_options):
-        try:
-            with warnings.catch_warnings():
-                # CVXPY warns on an inaccurate solve; that status is handled below
-                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                prob.solve(solver=cp.CLARABEL, warm_start=False, **opts)
-            status = str(prob.status)
-        except cp.error.SolverError:
-            # CVXPY raises when Clarabel ends without a usable point (e.g.
-            # NumericalError); Clarabel's own status is read below
-            status = "solver_error"
-        compile_s += float(getattr(prob, "compilation_time", 0.0) or 0.0)
-        inner = _clarabel_status(prob)
-        statuses.append(status if inner is None else f"{status} [Clarabel: {inner}]")
-        if status == cp.OPTIMAL and inner in (None, "Solved"):
-            break
-        if inner is not None and inner not in RETRY_STATUSES and inner != "Solved":
-            break
-    t2 = time.perf_counter()
-    if not (status == cp.OPTIMAL and inner in (None, "Solved")):
-        raise SolverError(
-            f"cvxpy/clarabel: CVXPY status {' then '.join(repr(s) for s in statuses)} "
-            f"(only {cp.OPTIMAL!r} is accepted)"
-        )
-    zval = check_solution(z.value, "cvxpy/clarabel")
-    y = eq.dual_value
-    res = kkt_residuals(A, b, H, zval, None if y is None else np.asarray(y))
-    iterations = int(prob.solver_stats.num_iters or 0)
-    info = _clarabel_info(prob)
-    if info is not None:
-        res.update(solver_res_primal=float(info.res_primal), solver_res_dual=float(info.res_dual),
-                   solver_gap_abs=float(info.gap_abs), solver_gap_rel=float(info.gap_rel))
-    return make_result(
-        st, zval, backend="cvxpy", solver="clarabel", status=str(prob.status),
-        build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
-        iterations=iterations, residuals=res,
-        stats={"assembly_s": t_struct, "compile_s": compile_s,
-               "clarabel_solve_s": float(prob.solver_stats.solve_time or 0.0),
-               "attempts": statuses, "settings": dict(opts)},
-    )
+    from .routes import solve_route
 
-
-def _clarabel_info(prob):
-    """Clarabel's info object of the last solve (CVXPY keeps the solver in its cache)."""
-    solver_obj = getattr(prob, "_solver_cache", {}).get("CLARABEL")
-    if solver_obj is None or not hasattr(solver_obj, "get_info"):
-        return None
-    return solver_obj.get_info()
-
-
-def _clarabel_status(prob) -> str | None:
-    info = _clarabel_info(prob)
-    return None if info is None else str(info.status)
+    return solve_route(st, "cvxpy/clarabel", options=solver_options, polish=polish, progress=progress)

@@ -66,7 +66,8 @@ Everything is assembled with vectorised index arithmetic into
 constraints on the responses (chance constraints, energy budgets) are rows
 on the positions given by :meth:`StackedStructure.x_index` and
 :meth:`StackedStructure.u_index`, appended to the equality rows as cone
-blocks (see :func:`lqgf_opt.stacked.clarabel_qp.solve_qp`).
+blocks of the conic data (:meth:`StackedStructure.conic`,
+:meth:`lqgf_opt.stacked.conic.ConicData.with_rows`).
 """
 
 from __future__ import annotations
@@ -276,6 +277,29 @@ class StackedStructure:
         if "eq" not in self._cache:
             self._cache["eq"] = _assemble_equality(self)
         return self._cache["eq"]
+
+    def conic(self) -> "ConicData":
+        """The program as conic data of the backend contract (:mod:`.conic`).
+
+        ``minimise 1/2 z' P z`` with ``P = 2 H`` (so the objective is the
+        expected cost ``z' H z``) subject to the equalities ``A_eq z = b_eq``
+        (one zero cone).  Constraints on the responses are appended with
+        :meth:`ConicData.with_rows`.
+
+        Returns
+        -------
+        ConicData
+        """
+        if "conic" not in self._cache:
+            from .conic import ConicData
+
+            A, b = self.equality()
+            self._cache["conic"] = ConicData.create(
+                2.0 * self.objective(), np.zeros(self.nz), A, b, [("zero", self.neq)],
+                blocks=[("dynamics, purified outputs and policy", 0, self.neq)],
+                meta={"built_by": "structure"},
+            )
+        return self._cache["conic"]
 
     def objective(self) -> sp.csc_matrix:
         """``H`` with ``z' H z`` the expected cost of every group (probes included).

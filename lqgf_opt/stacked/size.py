@@ -1,0 +1,314 @@
+"""Size and peak-memory estimate of the stacked program, before anything is built.
+
+The layout of :mod:`.structure` is fixed by the ranks of the covariance
+square roots and the reveal times, so the number of unknowns ``nz``, of
+equality rows ``neq`` and an upper bound on the nonzeros of ``A_eq`` and
+``P`` follow from sums over columns (no array of size T x columns is
+formed).  Peak memory is a linear model in those counts, per route, with
+coefficients measured as peak RSS of fresh processes
+(``tests/test_stacked_size.py`` checks the bound; the figures are in
+:data:`MEMORY_MODEL`).
+
+:func:`check_size` compares the estimate with the available memory
+(``MemAvailable`` of ``/proc/meminfo``, else ``os.sysconf``) and raises
+:class:`~lqgf_opt.ProblemTooLargeError` with the estimate and the largest
+horizon of the same problem shape that fits.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..exceptions import ProblemTooLargeError, ValidationError
+from ..model.problem import Problem
+from .progress import emit
+from .structure import SQRT_RTOL
+
+__all__ = ["MEMORY_MODEL", "SizeEstimate", "available_memory", "check_size", "estimate_size",
+           "largest_horizon"]
+
+#: Bytes of peak resident memory per unit of each count, per modelling layer,
+#: plus a fixed base (the interpreter and imported libraries).  Fitted as an
+#: upper envelope of measured peak RSS (ru_maxrss of fresh processes) of
+#: build + solve + polish + read-off, and padded by 1.5x; see
+#: tests/test_stacked_size.py and benchmarks/bench_stacked.py.
+#: ``nnz``: nonzeros of A_eq plus P; ``dense``: entries of the dense
+#: response arrays read off the solution ((T+1) n Z + T m Z).
+MEMORY_MODEL = {
+    "cvxpy": {"base": 400e6, "nnz": 1200.0, "dense": 40.0},
+    "casadi": {"base": 400e6, "nnz": 2500.0, "dense": 40.0},
+    "structure": {"base": 250e6, "nnz": 600.0, "dense": 40.0},
+}
+
+#: Fraction of the available memory a run may plan to use.
+MEMORY_FRACTION = 0.8
+
+
+@dataclass(frozen=True)
+class SizeEstimate:
+    """Counts and peak-memory estimate of one stacked program.
+
+    Attributes
+    ----------
+    T : int
+    unknowns, equalities : int
+        ``nz`` and ``neq`` exactly as :func:`~.structure.build_structure` lays them out.
+    nnz_A, nnz_P : int
+        Upper bounds on the nonzeros of A_eq and P (dense coefficient blocks counted in full).
+    columns : int
+        Global columns Z (primitives plus probes).
+    dense_entries : int
+        Entries of the dense response arrays of the result.
+    bytes : int
+        Estimated peak resident memory of the most demanding route asked for.
+    route_bytes : dict
+        The estimate per modelling layer.
+    """
+
+    T: int
+    unknowns: int
+    equalities: int
+    nnz_A: int
+    nnz_P: int
+    columns: int
+    dense_entries: int
+    bytes: int
+    route_bytes: dict
+
+    def describe(self) -> str:
+        return (f"T={self.T}: {self.unknowns:,} unknowns, {self.equalities:,} equalities, "
+                f"<= {self.nnz_A + self.nnz_P:,} nonzeros, estimated peak memory {_gb(self.bytes)}")
+
+
+def _gb(b: float) -> str:
+    return f"{b / 1e9:.2f} GB" if b >= 1e8 else f"{b / 1e6:.0f} MB"
+
+
+def _rank(M: np.ndarray) -> int:
+    M = 0.5 * (M + M.T)
+    lam = np.linalg.eigvalsh(M)
+    top = np.max(np.abs(lam)) if lam.size else 0.0
+    return int(np.sum(lam > SQRT_RTOL * top)) if top > 0 else 0
+
+
+@dataclass(frozen=True)
+class _Shape:
+    """What the counts depend on: dimensions, ranks and reveal times."""
+
+    n: int
+    m: int
+    k: int
+    r0: int
+    ru: np.ndarray      # rank of tilde-W_{s-1}, s = 1..T
+    rv: np.ndarray      # rank of V_s, s = 0..T-1
+    pt: np.ndarray      # portion t
+    ptau: np.ndarray    # portion tau
+    pr: np.ndarray      # portion rank
+
+    @property
+    def T(self) -> int:
+        return int(self.rv.size)
+
+    @staticmethod
+    def of(problem: Problem) -> "_Shape":
+        s, f = problem.system, problem.forecast
+        return _Shape(
+            n=s.n, m=s.m, k=s.k, r0=_rank(s.X),
+            ru=np.array([_rank(W) for W in f.unforecast], dtype=np.int64),
+            rv=np.array([_rank(V) for V in s.V[: s.T]], dtype=np.int64),
+            pt=np.asarray(f.t, dtype=np.int64), ptau=np.asarray(f.tau, dtype=np.int64),
+            pr=np.array([_rank(C) for C in f.cov], dtype=np.int64),
+        )
+
+    def at_horizon(self, T2: int) -> "_Shape":
+        """The same per-step shape at another horizon (mean ranks, the same lags per step)."""
+        T = self.T
+        ru = np.full(T2, int(np.ceil(self.ru.mean())) if self.ru.size else 0, dtype=np.int64)
+        rv = np.full(T2, int(np.ceil(self.rv.mean())) if self.rv.size else 0, dtype=np.int64)
+        pt, ptau, pr = [], [], []
+        lags = self.pt - self.ptau
+        for d in np.unique(lags):
+            sel = lags == d
+            per_t = int(np.ceil(self.pr[sel].sum() / max(T - int(d), 1)))
+            ts = np.arange(int(d), T2)
+            pt.append(ts)
+            ptau.append(ts - int(d))
+            pr.append(np.full(ts.size, per_t, dtype=np.int64))
+        cat = (lambda a: np.concatenate(a) if a else np.zeros(0, dtype=np.int64))
+        return _Shape(self.n, self.m, self.k, self.r0, ru, rv, cat(pt), cat(ptau), cat(pr))
+
+
+def _counts(sh: _Shape, probes: bool) -> dict[str, int]:
+    T, n, m, k = sh.T, sh.n, sh.m, sh.k
+    s1 = np.arange(1, T + 1)
+    s0 = np.arange(T)
+    # (rank, xstart, ustart, is_eta, entry-state-impulse) per group
+    r = [np.array([sh.r0]), sh.ru, sh.rv, sh.pr]
+    xs = [np.array([0]), s1, s0 + 1, sh.ptau + 1]
+    us = [np.array([0]), s1, s0, sh.ptau]
+    eta = [True, True, True, False]
+    if probes:
+        r += [np.full(sh.pt.size, n), np.full(T + 1, n)]
+        xs += [sh.ptau + 1, np.arange(T + 1)]
+        us += [sh.ptau, np.arange(T + 1)]
+        eta += [False, False]
+    sum_x = sum_u = sum_link = sum_prev_x = sum_prev_u = 0
+    Z = 0
+    for rg, xg, ug, e in zip(r, xs, us, eta):
+        rg = np.asarray(rg, dtype=np.int64)
+        Z += int(rg.sum())
+        sum_x += int((rg * np.maximum(T + 1 - xg, 0)).sum())           # columns in X_t, t >= xstart
+        sum_u += int((rg * np.maximum(T - ug, 0)).sum())               # columns in U_t, t >= ustart
+        sum_prev_x += int((rg * np.maximum(T - xg, 0)).sum())          # (t, c) with c in X_{t-1}
+        sum_prev_u += int((rg * np.maximum(T - ug, 0)).sum())          # (t, c) with c in U_{t-1}
+        if e:
+            sum_link += int((rg * np.maximum(T - ug, 0)).sum())
+    pairs = T * (T + 1) // 2
+    nz = n * sum_x + m * sum_u + m * n * pairs + m * k * pairs
+    neq = n * sum_x + m * n * pairs + m * sum_link
+    nnz_A = (n * sum_x + n * n * sum_prev_x + n * m * sum_prev_u           # dynamics
+             + m * n * pairs + m * n * n * (pairs - T) + m * k * n * pairs  # purified outputs
+             + m * sum_link + m * max(n, k) * sum_link)                      # policy links
+    nnz_P = n * n * sum_x + m * m * sum_u
+    dense = (T + 1) * n * Z + T * m * Z
+    return {"T": T, "unknowns": nz, "equalities": neq, "nnz_A": nnz_A, "nnz_P": nnz_P,
+            "columns": Z, "dense_entries": dense}
+
+
+def _bytes(c: dict, layers: Sequence[str]) -> dict[str, int]:
+    out = {}
+    for layer in layers:
+        mm = MEMORY_MODEL[layer]
+        out[layer] = int(mm["base"] + mm["nnz"] * (c["nnz_A"] + c["nnz_P"]) + mm["dense"] * c["dense_entries"])
+    return out
+
+
+def _layers(routes: Sequence[str] | None) -> list[str]:
+    from .routes import DEFAULT_ROUTES, get_route
+
+    names = DEFAULT_ROUTES if routes is None else routes
+    return sorted({get_route(r).modelling for r in names})
+
+
+def estimate_size(problem: Problem, *, probes: bool = False, routes: Sequence[str] | None = None,
+                  backend: str | None = None) -> SizeEstimate:
+    """Counts and peak memory of the stacked program, without building it.
+
+    Parameters
+    ----------
+    problem : Problem
+    probes : bool
+        Include the probe columns (``lqgf verify`` uses them).
+    routes : sequence of str, optional
+        Route names (default :data:`~.routes.DEFAULT_ROUTES`); the estimate is
+        that of the most demanding one (routes run one after the other).
+    backend : {"cvxpy", "casadi"}, optional
+        Shorthand for the routes of one modelling layer.
+
+    Returns
+    -------
+    SizeEstimate
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast, Problem
+    >>> sysm = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3)
+    >>> est = estimate_size(Problem(sysm, Forecast.preview(1, horizon=3, H=1)))
+    >>> est.unknowns   # the same as build_structure(...).nz
+    40
+    """
+    if not isinstance(problem, Problem):
+        raise ValidationError("estimate_size: expects a Problem")
+    if backend is not None:
+        if backend not in MEMORY_MODEL or backend == "structure":
+            raise ValidationError(f"backend: must be 'cvxpy' or 'casadi', found {backend!r}")
+        layers = [backend]
+    else:
+        layers = _layers(routes)
+    c = _counts(_Shape.of(problem), probes)
+    per = _bytes(c, layers)
+    return SizeEstimate(bytes=max(per.values()), route_bytes=per, **c)
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (MemAvailable; else free physical pages)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return int(8e9)  # no way to ask: assume a modest machine
+
+
+def largest_horizon(problem: Problem, budget: int, *, probes: bool = False,
+                    routes: Sequence[str] | None = None) -> int:
+    """Largest T whose estimate (same per-step shape) fits in ``budget`` bytes; 0 if none."""
+    sh = _Shape.of(problem)
+    layers = _layers(routes)
+
+    def fits(T2: int) -> bool:
+        return max(_bytes(_counts(sh.at_horizon(T2), probes), layers).values()) <= budget
+
+    if not fits(1):
+        return 0
+    lo, hi = 1, 2
+    while fits(hi):
+        lo, hi = hi, hi * 2
+        if hi > 10 ** 7:
+            return lo
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+def check_size(problem: Problem, *, probes: bool = False, routes: Sequence[str] | None = None,
+               force: bool = False, available: int | None = None, progress=None) -> SizeEstimate:
+    """Refuse a program whose estimated peak memory does not fit.
+
+    Parameters
+    ----------
+    problem : Problem
+    probes : bool
+    routes : sequence of str, optional
+    force : bool
+        Return the estimate without refusing.
+    available : int, optional
+        Bytes available (default :func:`available_memory`).
+    progress : callable, optional
+        Receives an ``"estimate"`` event.
+
+    Returns
+    -------
+    SizeEstimate
+
+    Raises
+    ------
+    ProblemTooLargeError
+        The estimate exceeds :data:`MEMORY_FRACTION` of the available memory;
+        the message gives the estimate and the largest horizon that fits.
+    """
+    est = estimate_size(problem, probes=probes, routes=routes)
+    avail = available_memory() if available is None else int(available)
+    budget = int(MEMORY_FRACTION * avail)
+    emit(progress, "stacked", "estimate", time.perf_counter(),
+         f"{est.describe()}; available {_gb(avail)}")
+    if est.bytes > budget and not force:
+        T_max = largest_horizon(problem, budget, probes=probes, routes=routes)
+        raise ProblemTooLargeError(
+            f"stacked program too large: {est.describe()}, more than {MEMORY_FRACTION:.0%} of the "
+            f"{_gb(avail)} available; the largest horizon of this problem's shape that fits is "
+            f"T={T_max} (use --force / force=True to try anyway)",
+            estimate=est, largest_T=T_max, available=avail,
+        )
+    return est
