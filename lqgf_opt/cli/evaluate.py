@@ -5,6 +5,7 @@ from __future__ import annotations
 from ..simulation.evaluation import evaluate_policies
 from ..simulation.policies import BUILTIN_POLICIES, default_policy_names
 from ..closed_form.solver import solve
+from . import stationary
 from ._common import add_problem_argument, print_json, read_problem
 from ._format import column_decimals, number_column, percent_column, table
 
@@ -19,15 +20,19 @@ def register(sub) -> None:
     p.add_argument("--policy", action="extend", nargs="+", default=None, metavar="NAME",
                    help="policies to evaluate (repeatable): " + ", ".join(BUILTIN_POLICIES)
                         + "; default: all of them, truncated-1 .. truncated-<max lookahead>")
+    p.add_argument("--no-progress", action="store_true",
+                   help="never show a progress bar (default: on a terminal, for long evaluations)")
     p.add_argument("--json", action="store_true", help="print one JSON object mapping policy name to cost")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     problem = read_problem(args.file)
+    if problem.stationary:
+        return stationary.run_evaluate(args, problem)
     sol = solve(problem)
     names = args.policy if args.policy else default_policy_names(sol.forecast)
-    costs = evaluate_policies(sol, names)
+    costs = evaluate_policies(sol, names, progress=False if args.no_progress else None)
     if args.json:
         print_json({name: c.total for name, c in costs.items()})
         return 0
