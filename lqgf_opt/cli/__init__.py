@@ -14,7 +14,7 @@ import sys
 from ..exceptions import LqgfError
 
 #: Subcommand modules, in the order ``lqgf --help`` lists them.
-COMMANDS = ["solve", "simulate", "evaluate", "verify", "reproduce"]
+COMMANDS = ["solve", "simulate", "evaluate", "verify", "reproduce", "sweep", "campaign"]
 
 
 def build_parser() -> argparse.ArgumentParser:
