@@ -24,6 +24,8 @@ def register(sub) -> None:
                    help="run on a Dask distributed cluster, e.g. tcp://127.0.0.1:8786 (extra 'dask')")
     p.add_argument("--restart", action="store_true",
                    help="discard the results stored in DIR (after a spec or base-file change) and start again")
+    p.add_argument("--flush", type=float, default=2.0, metavar="S",
+                   help="write finished points to DIR at least every S seconds (default 2)")
     p.add_argument("--dry-run", action="store_true", help="print the points and columns, run nothing")
     p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     p.set_defaults(func=run)
@@ -48,7 +50,8 @@ def run(args) -> int:
         print("  columns: " + ", ".join(name for name, _ in cols))
         return 0
     summary = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                        restart=args.restart, progress=False if args.no_progress else None)
+                        restart=args.restart, progress=False if args.no_progress else None,
+                        flush_seconds=args.flush)
     where = {"dask": f"on {args.scheduler}", "local": f"on {summary.workers} local processes",
              "inline": "in this process"}[summary.executor]
     head = f"lqgf sweep: {summary.total} points in {args.out}: {summary.already} already stored, "

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from .runner import RunSummary, run
+from .runner import FLUSH_S, RunSummary, run
 from .spec import SweepSpec, load_spec
 from .store import ResultStore
 from .tasks import SweepTask, sweep_columns
@@ -28,7 +28,7 @@ def open_sweep_store(spec: SweepSpec, out: str | Path, *, restart: bool = False)
 
 def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, restart: bool = False, progress: bool | None = None,
-              on_rows: Callable[[int], None] | None = None) -> RunSummary:
+              on_rows: Callable[[int], None] | None = None, flush_seconds: float = FLUSH_S) -> RunSummary:
     """Run (or resume) a sweep and store its results in ``out``.
 
     Parameters
@@ -47,6 +47,8 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int | N
         Progress bar with ETA on stderr (default: when stderr is a terminal).
     on_rows : callable, optional
         Called with the number of finished points after each batch.
+    flush_seconds : float
+        Finished rows are written to ``out`` at least this often.
 
     Returns
     -------
@@ -71,7 +73,8 @@ def run_sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int | N
     check_dependencies(spec)
     with open_sweep_store(spec, out, restart=restart) as store:
         return run(SweepTask.of(spec), store, lambda i: spec.point(i), workers=workers,
-                   scheduler=scheduler, progress=progress, desc="sweep", on_rows=on_rows)
+                   scheduler=scheduler, progress=progress, desc="sweep", on_rows=on_rows,
+                   flush_seconds=flush_seconds)
 
 
 def check_dependencies(spec: SweepSpec) -> None:

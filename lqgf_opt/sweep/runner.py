@@ -104,8 +104,9 @@ class RunSummary:
 class _Sink:
     """Buffers finished rows and flushes them to the store."""
 
-    def __init__(self, store: ResultStore, summary: RunSummary, bar, on_rows) -> None:
+    def __init__(self, store: ResultStore, summary: RunSummary, bar, on_rows, flush_s: float) -> None:
         self.store, self.summary, self.bar, self.on_rows = store, summary, bar, on_rows
+        self.flush_s = flush_s
         self.buffer: list[dict] = []
         self.last = time.monotonic()
         self.point_s: list[float] = []
@@ -119,7 +120,7 @@ class _Sink:
             del self.point_s[:-200]
         if self.bar is not None:
             self.bar.update(len(rows))
-        if len(self.buffer) >= FLUSH_ROWS or time.monotonic() - self.last >= FLUSH_S:
+        if len(self.buffer) >= FLUSH_ROWS or time.monotonic() - self.last >= self.flush_s:
             self.flush()
         if self.on_rows is not None:
             self.on_rows(self.summary.already + self.summary.computed)
@@ -191,7 +192,7 @@ def _dead_rows(task: Any, items: list[dict]) -> list[dict]:
 # ---------------------------------------------------------------------- entry point
 def run(task: Any, store: ResultStore, describe: Callable[[int], Any], *, workers: int | None = None,
         scheduler: str | None = None, progress: bool | None = None, desc: str = "sweep",
-        on_rows: Callable[[int], None] | None = None) -> RunSummary:
+        on_rows: Callable[[int], None] | None = None, flush_seconds: float = FLUSH_S) -> RunSummary:
     """Compute and store every point of ``store`` not stored yet.
 
     Parameters
@@ -213,6 +214,8 @@ def run(task: Any, store: ResultStore, describe: Callable[[int], Any], *, worker
         Label of the progress bar.
     on_rows : callable, optional
         Called with the number of stored-or-buffered points after each batch.
+    flush_seconds : float
+        Finished rows are written at least this often (and at the end).
 
     Returns
     -------
@@ -230,7 +233,9 @@ def run(task: Any, store: ResultStore, describe: Callable[[int], Any], *, worker
     summary = RunSummary(total=store.n_points, already=store.n_points - len(pending))
     t0 = time.perf_counter()
     bar = _bar(progress, store.n_points, summary.already, desc)
-    sink = _Sink(store, summary, bar, on_rows)
+    if not flush_seconds > 0:
+        raise ValidationError(f"flush interval: must be > 0 seconds, found {flush_seconds}")
+    sink = _Sink(store, summary, bar, on_rows, float(flush_seconds))
     try:
         if len(pending) == 0:
             pass

@@ -3,7 +3,7 @@
 Layout of a store folder::
 
     _manifest.json        what was run: the spec's identity, the base file's SHA-256, the columns
-    _lock                 held (flock) while a run writes; the kernel drops it if the run dies
+    _lock                 locked (fcntl) while a run writes; the kernel drops it if the run dies
     part-000001.parquet   one file per flushed chunk of finished rows
     part-000002.parquet
     ...
@@ -42,6 +42,8 @@ FORMAT = "lqgf-sweep/1"
 
 MANIFEST = "_manifest.json"
 LOCK = "_lock"
+#: Store folders locked by this process.
+_HELD: set[str] = set()
 _PART = re.compile(r"^part-(\d{6,})\.parquet$")
 
 
@@ -148,17 +150,27 @@ class ResultStore:
 
     # ------------------------------------------------------------------ opening
     def _lock(self):
+        key = str(self.path.resolve())
+        if key in _HELD:  # POSIX locks do not exclude the process that holds them
+            raise LqgfError(f"{self.path}: another lqgf run is writing to this folder; "
+                            "wait for it to finish or choose another --out")
         fh = open(self.path / LOCK, "a+")
         try:
             import fcntl
         except ImportError:  # no advisory locks on this platform: one writer is the user's duty
+            _HELD.add(key)
+            self._key = key
             return fh
         try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # a POSIX record lock belongs to this process alone: forked worker processes do not
+            # inherit it, so it is released the moment this process dies, whatever its workers do
+            fcntl.lockf(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             fh.close()
             raise LqgfError(f"{self.path}: another lqgf run is writing to this folder; "
                             "wait for it to finish or choose another --out") from None
+        _HELD.add(key)
+        self._key = key
         return fh
 
     def _open(self, manifest: dict, restart: bool) -> None:
@@ -254,6 +266,7 @@ class ResultStore:
         fh, self._lock_fh = getattr(self, "_lock_fh", None), None
         if fh is not None:
             fh.close()
+            _HELD.discard(getattr(self, "_key", None))
 
     def __enter__(self) -> "ResultStore":
         return self
