@@ -397,13 +397,35 @@ def _distributed():
     return distributed
 
 
+def _probe(address: str) -> None:
+    """Fail fast (instead of after the connect timeout) when nothing listens at a tcp:// address."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not address.startswith("tcp://"):
+        return
+    try:
+        parts = urlsplit(address)
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        raise ValidationError(f"--scheduler {address}: not an address like tcp://host:port") from None
+    if not host or not port:
+        raise ValidationError(f"--scheduler {address}: not an address like tcp://host:port")
+    try:
+        socket.create_connection((host, port), timeout=10).close()
+    except OSError as exc:
+        raise LqgfError(f"--scheduler {address}: cannot connect to a Dask scheduler "
+                        f"({exc.strerror or exc})") from None
+
+
 def _run_dask(task, pending, describe, address: str, sink: _Sink, summary: RunSummary) -> None:
     import uuid
 
     distributed = _distributed()
     summary.executor = "dask"
+    _probe(address)
     try:
-        client = distributed.Client(address, timeout="20s", set_as_default=False)
+        client = distributed.Client(address, timeout="30s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
         raise LqgfError(f"--scheduler {address}: cannot connect to a Dask scheduler ({exc})") from None
     try:
@@ -416,18 +438,21 @@ def _run_dask(task, pending, describe, address: str, sink: _Sink, summary: RunSu
         task_f = client.scatter(task, broadcast=True, hash=False)
         token = uuid.uuid4().hex[:12]
         seq = 0
-        ac = distributed.as_completed()
         inflight: dict = {}
 
-        def submit() -> None:
+        def submit(ac=None) -> list:
             nonlocal seq
+            new = []
             while len(inflight) < 2 * threads and (item := batcher.next()) is not None:
                 seq += 1
                 fut = client.submit(run_batch, task_f, item[0], key=f"lqgf-batch-{token}-{seq}", pure=False)
                 inflight[fut.key] = (fut, item)
-                ac.add(fut)
+                new.append(fut)
+                if ac is not None:
+                    ac.add(fut)
+            return new
 
-        submit()
+        ac = distributed.as_completed(submit(), loop=client.loop, raise_errors=False)
         for fut in ac:
             _, (batch, tries) = inflight.pop(fut.key)
             if fut.status == "finished":
@@ -441,6 +466,6 @@ def _run_dask(task, pending, describe, address: str, sink: _Sink, summary: RunSu
                 if dead:
                     sink.add(_dead_rows(task, dead))
             fut.release()
-            submit()
+            submit(ac)
     finally:
         client.close()
