@@ -120,7 +120,7 @@ def _worst(checks: Sequence[Any], prefix: str, exclude: str | None = None) -> fl
     return float(max(vals))
 
 
-def verify_summary(report: Any) -> dict[str, Any]:
+def verify_summary(report: Any, n_portions: int | None = None) -> dict[str, Any]:
     """The verify columns of a :class:`lqgf_opt.verify.VerifyReport`.
 
     ``verify_worst`` is the largest value/tolerance over all checks, oriented
@@ -128,6 +128,8 @@ def verify_summary(report: Any) -> dict[str, Any]:
     ``verify_cost``, ``verify_law`` and ``verify_n0`` are the worst relative
     errors of the cost, the optimal law's u-responses and N0 (closed form
     against every program route); inf when a route produced no number.
+    ``verify_n0`` is empty for a problem without forecast portions
+    (``n_portions == 0``): there is no N0 to compare.
     """
     checks = list(report.checks)
     ratios = [_ratio(c) for c in checks]
@@ -138,7 +140,7 @@ def verify_summary(report: Any) -> dict[str, Any]:
         "verify_worst_check": checks[j].name if j is not None else None,
         "verify_cost": _worst(checks, "cost:"),
         "verify_law": _worst(checks, "law:"),
-        "verify_n0": _worst(checks, "N0:", exclude="probe"),
+        "verify_n0": None if n_portions == 0 else _worst(checks, "N0:", exclude="probe"),
     }
 
 
@@ -232,7 +234,7 @@ class SweepTask:
             stage[0] = "verify"
             opt = self.options["verify"]
             report = verify(problem, opt["backend"], qp_solver=opt["qp_solver"], solution=sol)
-            row.update(verify_summary(report))
+            row.update(verify_summary(report, problem.forecast.K))
 
 
 def run_batch(task: Any, batch: Sequence[tuple[int, Any]]) -> list[dict[str, Any]]:
