@@ -121,3 +121,9 @@ def test_spec_path_is_relative_to_the_spec_file(tmp_path):
     (tmp_path / "bad.toml").write_text('problem = [1\n')
     with pytest.raises(ProblemFileError, match="invalid TOML"):
         load_spec(tmp_path / "bad.toml")
+
+
+def test_shipped_example_spec():
+    spec = load_spec(EXAMPLES / "sweep.toml")
+    assert spec.n_points == 5 * 4 * 3 * 2 and spec.compute == ("solve",)
+    assert spec.problem(spec.n_points - 1)["system"]["R"] == [[10.0, 0.0], [0.0, 10.0]]

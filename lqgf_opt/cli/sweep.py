@@ -75,5 +75,5 @@ def run(args) -> int:
               f"{err[errors[0]]}", file=sys.stderr)
     if failed_verify:
         print(f"  {len(failed_verify)} point(s) failed verification (verify_passed false)", file=sys.stderr)
-    print(f"  load: pyarrow.parquet.read_table({str(args.out)!r}).to_pandas()")
+    print(f"  load: pandas.read_parquet({str(args.out)!r})")
     return 1 if errors or failed_verify else 0

@@ -175,7 +175,7 @@ def features(problem: Any, data: dict[str, Any]) -> dict[str, Any]:
         v_kind = "regular"
     return {
         "model": f.model,
-        "time_varying": not s.is_time_invariant(),
+        "time_varying": not s.is_time_invariant,
         "n": n, "m": s.m, "k": s.k, "T": s.T,
         "V": v_kind,
         "Q_singular": any(rank(Q) < n for Q in s.Q),

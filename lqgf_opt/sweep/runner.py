@@ -128,7 +128,7 @@ class _Sink:
     def flush(self) -> None:
         if self.buffer:
             t0 = time.perf_counter()
-            self.store.write(self.buffer)
+            self.store.write(sorted(self.buffer, key=lambda r: r["point"]))
             self.summary.write_seconds += time.perf_counter() - t0
             self.summary.files += 1
             self.buffer = []

@@ -49,7 +49,7 @@ def verify_columns() -> tuple:
 
 
 def _check_policy(name: str, where: str) -> None:
-    from ..simulation.policies import parse_policy_name
+    from ..simulation import parse_policy_name
 
     from ..exceptions import ValidationError
 
@@ -213,7 +213,7 @@ class SweepTask:
         sol = lqgf_opt.solve(problem)
         row.update(costs_of(sol))
         if "evaluate" in self.compute:
-            from ..simulation.evaluation import evaluate_policies
+            from ..simulation import evaluate_policies
 
             stage[0] = "evaluate"
             names = self.options["evaluate"]["policies"]
@@ -221,7 +221,7 @@ class SweepTask:
             for name, c in zip(names, costs.values()):
                 row[f"exact_{name}"] = float(c.total)
         if "simulate" in self.compute:
-            from ..simulation.montecarlo import simulate
+            from ..simulation import simulate
 
             stage[0] = "simulate"
             opt = self.options["simulate"]
