@@ -195,3 +195,44 @@ def test_stationary_and_finite_objects_do_not_mix():
         LQGSystem.create(1, 1, 1, 1, 1, None, 1, horizon=INF, QT=1)
     with pytest.raises(ForecastError, match="lag 1 is declared twice"):
         Forecast.explicit(1, [(1, 0.5), (1, 0.5)], horizon=INF)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_doubling_equals_lapack_qz(seed):
+    """The structured doubling (fast path) and LAPACK's QZ method solve the same DARE."""
+    from scipy.linalg import solve_discrete_are
+
+    from lqgf_opt.closed_form.dare import sda
+
+    rng = np.random.default_rng(40 + seed)
+    n, m = 5, 2
+    A = rng.standard_normal((n, n)) * 0.7
+    B = rng.standard_normal((n, m))
+    Q = random_psd(rng, n, rank=2)
+    R = random_psd(rng, m) + 0.1 * np.eye(m)
+    ref = solve_discrete_are(A, B, Q, R)
+    got = sda(A, B @ np.linalg.solve(R, B.T), Q)
+    assert got is not None
+    # two algorithms, one fixed point: agreement to the conditioning of the equation
+    assert_allclose(got, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
+
+
+def test_doubling_reports_no_stabilising_solution():
+    from lqgf_opt.closed_form.dare import sda
+
+    # a unit-circle mode that Q does not see: doubling settles at a non-stabilising fixed point,
+    # which the closed-loop check refuses
+    A = np.diag([1.0, 0.5])
+    X = sda(A, np.eye(2), np.diag([0.0, 1.0]))
+    K = -np.linalg.solve(np.eye(2) + X, X @ A)
+    assert np.max(np.abs(np.linalg.eigvals(A + K))) >= 1.0 - 1e-12
+
+
+def test_verify_refuses_a_stationary_file():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "lqgf_opt.cli", "verify", str(EXAMPLES / "robot_stationary.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "finite-horizon program" in out.stderr

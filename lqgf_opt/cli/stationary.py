@@ -137,3 +137,14 @@ def run_simulate(args, problem) -> int:
     lines.append(f"  {res.elapsed_s:.2f} s")
     print("\n".join(lines))
     return 0
+
+
+# ---------------------------------------------------------------------- verify
+def refuse_verify(problem) -> int:
+    """The stacked program is finite: say what to run instead."""
+    raise ValidationError(
+        "lqgf verify: the stacked program is a finite-horizon program and this problem is "
+        "stationary (\"horizon\": \"infinite\"); verify a finite horizon of it (set \"horizon\" to "
+        "e.g. 50: its per-step average in the middle converges to the stationary cost, see "
+        "docs/theory.md §10), or check the stationary solution with `lqgf evaluate` (Lyapunov) and "
+        "`lqgf simulate`")

@@ -38,6 +38,10 @@ def run(args) -> int:
     from lqgf_opt.verify import crosscheck
 
     problem = read_problem(args.file)
+    if problem.stationary:
+        from .stationary import refuse_verify
+
+        return refuse_verify(problem)
     report = crosscheck.verify(problem, args.backend, qp_solver=args.qp_solver)
     if args.json:
         print_json(report.to_json())

@@ -120,8 +120,83 @@ def _control_residual(A, B, Q, R, P) -> float:
     return float(np.linalg.norm(res) / scale)
 
 
+#: Doubling steps before giving up (each squares the contraction; 60 reach rho^(2^60)).
+SDA_STEPS = 60
+
+
+def sda(A: np.ndarray, G: np.ndarray, H: np.ndarray) -> np.ndarray | None:
+    """Structured doubling for X = H + A' X (I + G X)^{-1} A (G, H symmetric PSD).
+
+    The control DARE is this with G = B R^{-1} B', H = Q; the filter DARE with
+    (A', C' V^{-1} C, W).  H_k converges to the stabilising solution like
+    rho^(2^k), rho the spectral radius of the stabilised closed loop; I + G H
+    is always invertible for PSD G and H.  Returns None when the iteration
+    diverges or does not settle; otherwise the fixed point it settles at,
+    which is not stabilising when no stabilising solution exists (a mode on
+    the unit circle that H does not see stays put), so callers check the
+    closed loop before they accept it.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):   # divergence is reported as None
+        return _sda(A, G, H)
+
+
+def _sda(A, G, H):
+    n = A.shape[0]
+    eye = np.eye(n)
+    Ak, Gk, Hk = A.copy(), G.copy(), H.copy()
+    for _ in range(SDA_STEPS):
+        Wk = eye + Gk @ Hk
+        try:
+            WA = np.linalg.solve(Wk, np.hstack([Ak, Gk]))
+        except np.linalg.LinAlgError:
+            return None
+        WiA, WiG = WA[:, :n], WA[:, n:]
+        Hn = Hk + Ak.T @ Hk @ WiA
+        Gn = Gk + Ak @ WiG @ Ak.T
+        Ak = Ak @ WiA
+        Hn = 0.5 * (Hn + Hn.T)
+        Gk = 0.5 * (Gn + Gn.T)
+        if not (np.all(np.isfinite(Hn)) and np.all(np.isfinite(Ak)) and np.all(np.isfinite(Gk))):
+            return None
+        done = np.abs(Hn - Hk).max() <= 1e-15 * np.abs(Hn).max()
+        Hk = Hn
+        if done:
+            return Hk
+    return None
+
+
+def _stabilising_control(A, B, Q, R) -> tuple[np.ndarray | None, float, float]:
+    """(P, residual, radius) from doubling, with LAPACK's QZ solver as the fallback."""
+    P = sda(A, B @ np.linalg.solve(R, B.T), Q)
+    if P is None:
+        try:
+            P = sla.solve_discrete_are(A, B, Q, R)
+        except (np.linalg.LinAlgError, ValueError):
+            return None, np.inf, np.inf
+        if not np.all(np.isfinite(P)):
+            return None, np.inf, np.inf
+        P = 0.5 * (P + P.T)
+    res = _control_residual(A, B, Q, R, P)
+    for _ in range(4):  # Newton (Hewer) steps: quadratic convergence from a stabilising gain
+        if res <= RESIDUAL_REFINE:
+            break
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        Pn = sla.solve_discrete_lyapunov((A + B @ K).T, Q + K.T @ R @ K)
+        Pn = 0.5 * (Pn + Pn.T)
+        rn = _control_residual(A, B, Q, R, Pn)
+        if not rn < res:
+            break
+        P, res = Pn, rn
+    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return P, res, _radius(A + B @ K)
+
+
 def control_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """The stabilising solution P of the control DARE.
+
+    Solved by structured doubling (LAPACK's QZ method as the fallback) and
+    accepted when its residual is small and A + BK is stable (spectral radius
+    below 1 - UNIT_CIRCLE_TOL).  Otherwise the reachability tests say why.
 
     Parameters
     ----------
@@ -148,6 +223,9 @@ def control_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> 
     >>> round(float(control_dare(np.eye(1), np.eye(1), np.eye(1), np.eye(1))[0, 0]), 6)
     1.618034
     """
+    P, res, rho = _stabilising_control(A, B, Q, R)
+    if P is not None and res <= RESIDUAL_REFUSE and rho < 1.0 - UNIT_CIRCLE_TOL:
+        return P
     bad = [x for x in unreachable_modes(A, B) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
     if bad:
         raise NotStabilizableError(
@@ -161,31 +239,12 @@ def control_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> 
             "does not weight it, so the equation has no stabilising solution: the optimal controller leaves "
             "that mode uncontrolled (a random walk) and no stationary gain both stabilises the loop "
             "and is optimal; weight the mode in Q")
-    try:
-        P = sla.solve_discrete_are(A, B, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SolverError(f"control Riccati equation: the solver failed ({exc})") from None
-    P = 0.5 * (P + P.T)
-    res = _control_residual(A, B, Q, R, P)
-    for _ in range(4):  # Newton (Hewer) steps: quadratic convergence from a stabilising gain
-        if res <= RESIDUAL_REFINE:
-            break
-        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        Acl = A + B @ K
-        Pn = sla.solve_discrete_lyapunov(Acl.T, Q + K.T @ R @ K)
-        Pn = 0.5 * (Pn + Pn.T)
-        rn = _control_residual(A, B, Q, R, Pn)
-        if not rn < res:
-            break
-        P, res = Pn, rn
-    if res > RESIDUAL_REFUSE or not np.all(np.isfinite(P)):
+    if P is None:
+        raise SolverError("control Riccati equation: neither doubling nor the QZ method found a solution")
+    if res > RESIDUAL_REFUSE:
         raise SolverError(f"control Riccati equation: the solution has relative residual {res:.3g}")
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    rho = _radius(A + B @ K)
-    if rho >= 1.0:
-        raise SolverError(f"control Riccati equation: the solution does not stabilise "
-                          f"(spectral radius of A + BK is {rho:.6g})")
-    return P
+    raise SolverError(f"control Riccati equation: the solution does not stabilise "
+                      f"(spectral radius of A + BK is {rho:.6g})")
 
 
 @dataclass(frozen=True)
@@ -268,15 +327,21 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
     SolverError
         The solver failed although the conditions hold.
     """
-    n = A.shape[0]
+    vmin = float(np.linalg.eigvalsh(V)[0]) if V.size else 0.0
+    v_regular = vmin > np.sqrt(INNOVATION_RTOL) * max(float(np.abs(V).sum()), np.finfo(float).tiny)
+    if v_regular:
+        # fast path: doubling on the dual equation, accepted only if it verifies
+        Sp = sda(A.T, C.T @ np.linalg.solve(V, C), W)
+        if Sp is not None:
+            out = _accept(A, C, W, V, Sp, 0.0)
+            if out is not None:
+                return out
     unseen = [x for x in unreachable_modes(A.T, C.T) if abs(x) >= 1.0 - UNIT_CIRCLE_TOL]
     if unseen:
         raise NotDetectableError(
             f"{name}: (A, C) is not detectable: {_modes(unseen)} seen by no output, "
             "so its estimation error is never corrected and grows without bound (or never decays)")
     quiet = _unit(unreachable_modes(A, W))
-    vmin = float(np.linalg.eigvalsh(V)[0]) if V.size else 0.0
-    v_regular = vmin > np.sqrt(INNOVATION_RTOL) * max(float(np.abs(V).sum()), np.finfo(float).tiny)
 
     def unit_error() -> UnitCircleModeError:
         return UnitCircleModeError(
@@ -301,19 +366,30 @@ def filter_dare(A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, *, n
     floor_y = 1e-13 * (s0 * float(np.sum(C * C)) + float(np.abs(V).sum()))
     if Sp is None:
         Sp = _iterate(A, C, W, V, name, quiet, noise, s0, floor_s, floor_y)
-    Sp = 0.5 * (Sp + Sp.T)
-    L, St, rho = _gain(A, C, V, Sp, 0.0 if v_regular else floor_y)
-    # one fixed-point pass: a stable closed loop contracts the residual
-    Sp2 = A @ St @ A.T + W
-    Sp2 = 0.5 * (Sp2 + Sp2.T)
-    res = float(np.linalg.norm(Sp2 - Sp) / (np.linalg.norm(Sp) + np.linalg.norm(W) + np.finfo(float).tiny))
+    out = _accept(A, C, W, V, Sp, 0.0 if v_regular else floor_y)
+    if out is not None:
+        return out
+    L, St, rho = _gain(A, C, V, 0.5 * (Sp + Sp.T), 0.0 if v_regular else floor_y)
+    if quiet:
+        raise unit_error()
+    res = _filter_residual(A, W, Sp, St)
     if res > RESIDUAL_REFUSE:
         raise SolverError(f"{name}: the stationary covariance has relative residual {res:.3g}")
-    if rho >= 1.0 - UNIT_CIRCLE_TOL:
-        if quiet:
-            raise unit_error()
-        raise SolverError(f"{name}: the stationary gain does not stabilise the error "
-                          f"(spectral radius of A(I - LC) is {rho:.6g})")
+    raise SolverError(f"{name}: the stationary gain does not stabilise the error "
+                      f"(spectral radius of A(I - LC) is {rho:.6g})")
+
+
+def _filter_residual(A, W, Sp, St) -> float:
+    Sp2 = A @ St @ A.T + W
+    return float(np.linalg.norm(Sp2 - Sp) / (np.linalg.norm(Sp) + np.linalg.norm(W) + np.finfo(float).tiny))
+
+
+def _accept(A, C, W, V, Sp, floor) -> FilterDARE | None:
+    """The filter at Sigma_p if it is a fixed point with a stable error loop, else None."""
+    Sp = 0.5 * (Sp + Sp.T)
+    L, St, rho = _gain(A, C, V, Sp, floor)
+    if _filter_residual(A, W, Sp, St) > RESIDUAL_REFUSE or not rho < 1.0 - UNIT_CIRCLE_TOL:
+        return None
     return FilterDARE(Sigma_pred=Sp, Sigma=St, L=L, radius=rho)
 
 
