@@ -123,7 +123,7 @@ def test_python_control_closed_loop_cost_matches_monte_carlo(robot):
     """Close the loop in python-control, simulate it with forced_response, and compare the cost."""
     cl = closed_loop_statespace(robot)
     s = robot.system
-    n, m = s.n, s.m
+    n = s.n
     rng = np.random.default_rng(2024)
     burn, N, batches = 100, 30000, 30
     U = _noise(robot, burn + N, rng)

@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from conftest import EXAMPLES, random_psd
 from lqgf_opt import (
-    Forecast, LQGSystem, NotDetectableError, NotStabilizableError, SolverError, StationaryError,
+    Forecast, LQGSystem, NotDetectableError, NotStabilizableError, StationaryError,
     UnitCircleModeError, ValidationError, load_problem, solve,
 )
 from lqgf_opt.closed_form.dare import unreachable_modes

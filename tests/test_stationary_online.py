@@ -11,7 +11,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from conftest import EXAMPLES
-from lqgf_opt import Forecast, LQGSystem, load_problem, parse_problem, solve
+from lqgf_opt import load_problem, parse_problem, solve
 from lqgf_opt.exceptions import DimensionError, ForecastError, ProblemFileError, ValidationError
 from lqgf_opt.simulation.stationary import exact_per_step, simulate_stationary
 

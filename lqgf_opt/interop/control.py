@@ -65,7 +65,7 @@ def controller_matrices(solution: Any, policy: str = "optimal"):
 
     _check_solution(solution)
     s, fc = solution.system, solution.forecast
-    n, m, k = s.n, s.m, s.k
+    n, k = s.n, s.k
     _, L, G, predict = policy_gains(solution, policy)
     D = G.shape[0]
     E = D - 1

@@ -282,7 +282,7 @@ def simulate_stationary(solution, policy: str = "optimal", *, steps: int = 20000
     ctrl = StationaryController(solution, policy)
     burn = default_burn_in(solution, ctrl.name) if burn_in is None else _count(burn_in, "burn_in", 0)
     s, fc = solution.system, solution.forecast
-    n, k, Rn = s.n, s.k, replicas
+    n, Rn = s.n, replicas
     total = burn + blen * batches
     fx, fv, fw = (psd_factor(M[None])[0] for M in (s.X, s.V, fc.unforecast))
     fr = psd_factor(fc.cov) if fc.K else []
