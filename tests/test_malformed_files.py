@@ -36,6 +36,19 @@ def edit(path, value=None, delete=False) -> str:
     return json.dumps(d)
 
 
+def stationary(path, value=None, delete=False) -> str:
+    """A stationary (infinite-horizon) file with one edit."""
+    d = json.loads(edit(("horizon",), "infinite"))
+    node = d
+    for key in path[:-1]:
+        node = node[key]
+    if delete:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return json.dumps(d)
+
+
 def explicit(portions) -> str:
     return edit(("forecast",), {"model": "explicit", "unforecast": [[0.001, 0.0], [0.0, 0.01]],
                                 "portions": portions})
@@ -108,9 +121,16 @@ CASES = [
      "forecast.H: expected an integer, found a boolean (true)"),
     ("H-zero", "json", edit(("forecast", "H"), 0), "forecast.H: must be at least 1, found 0"),
     ("horizon-string", "json", edit(("horizon",), "3"),
-     "horizon: expected an integer, found the string '3'"),
-    ("horizon-null", "json", edit(("horizon",), None), "horizon: expected an integer, found null"),
-    ("horizon-fraction", "json", edit(("horizon",), 2.5), "horizon: expected an integer, found 2.5"),
+     'horizon: expected an integer >= 1 or "infinite", found the string \'3\''),
+    ("horizon-null", "json", edit(("horizon",), None), 'horizon: expected an integer >= 1 or "infinite", found null'),
+    ("horizon-fraction", "json", edit(("horizon",), 2.5), 'horizon: expected an integer >= 1 or "infinite", found 2.5'),
+    ("horizon-negative", "json", edit(("horizon",), -3), "horizon: must be at least 1, found -3"),
+    ("stationary-without-model", "json", stationary(("forecast", "model"), delete=True),
+     "forecast: missing required key 'model'; one of ['explicit', 'none', 'preview', 'window']"),
+    ("stationary-string-entry", "json", stationary(("system", "A"), [[1, 0.1], ["0", 1]]),
+     "system.A: entry (1, 0) is the string '0'; expected a number"),
+    ("stationary-complex-like", "json", stationary(("system", "R"), {"re": 0.1, "im": 0.0}),
+     "system.R: expected a number or a matrix, found a table/object"),
     ("unknown-key", "json", edit(("system", "S"), 1), "system: unknown key(s) ['S']"),
     ("duplicate-key", "json", json.dumps(BASE)[:-1] + ', "horizon": 4}',
      "key 'horizon' appears twice in one object"),

@@ -22,12 +22,15 @@ optional convention), ``preview`` (W, H), ``none`` (W), ``explicit``
 from __future__ import annotations
 
 import json
+import numbers
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..exceptions import ProblemFileError
+import numpy as np
+
+from ..exceptions import ProblemFileError, ValidationError
 from ._validate import describe
 from .forecast import Forecast
 from .stationary import INFINITE, StationaryForecast, StationarySystem, is_infinite
@@ -97,6 +100,31 @@ def _check_keys(obj: Any, where: str, required: set[str], optional: set[str]) ->
     return obj
 
 
+def _forecast_table(fd: Any) -> tuple[Mapping[str, Any], str]:
+    """The ``forecast`` table and its model name, with the keys checked for that model."""
+    if not isinstance(fd, Mapping):
+        raise ProblemFileError(f"forecast: expected a table/object, found {describe(fd)}")
+    if "model" not in fd:
+        raise ProblemFileError(f"forecast: missing required key 'model'; one of {sorted(_FORECAST_KEYS)}")
+    model = fd["model"]
+    if not isinstance(model, str) or model not in _FORECAST_KEYS:
+        found = repr(model) if isinstance(model, str) else describe(model)
+        raise ProblemFileError(f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {found}")
+    req, opt = _FORECAST_KEYS[model]
+    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    return fd, model
+
+
+def _check_horizon(value: Any) -> None:
+    """A file's horizon is an integer >= 1 or "infinite"; say both when it is neither."""
+    if is_infinite(value):
+        return
+    integral = isinstance(value, numbers.Integral) or (isinstance(value, float) and value.is_integer())
+    if isinstance(value, (bool, np.bool_)) or not integral:
+        found = repr(value) if isinstance(value, float) else describe(value)
+        raise ValidationError(f'horizon: expected an integer >= 1 or "infinite", found {found}')
+
+
 def parse_problem(data: Any) -> Problem:
     """Build a :class:`Problem` from the decoded contents of a problem file.
 
@@ -111,6 +139,7 @@ def parse_problem(data: Any) -> Problem:
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
             raise ProblemFileError(f"{key}: expected a string, found {describe(top[key])}")
+    _check_horizon(top["horizon"])
     if is_infinite(top["horizon"]):
         return _parse_stationary(top)
     sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED, {"QT"})
@@ -118,21 +147,7 @@ def parse_problem(data: Any) -> Problem:
         sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"], sysd["X"], sysd["V"],
         horizon=top["horizon"], QT=sysd.get("QT"),
     )
-    fd = top["forecast"]
-    if not isinstance(fd, Mapping):
-        raise ProblemFileError(f"forecast: expected a table/object, found {describe(fd)}")
-    if "model" not in fd:
-        raise ProblemFileError(
-            f"forecast: missing required key 'model'; one of {sorted(_FORECAST_KEYS)}"
-        )
-    model = fd["model"]
-    if not isinstance(model, str) or model not in _FORECAST_KEYS:
-        found = repr(model) if isinstance(model, str) else describe(model)
-        raise ProblemFileError(
-            f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {found}"
-        )
-    req, opt = _FORECAST_KEYS[model]
-    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    fd, model = _forecast_table(top["forecast"])
     T = system.T
     if model == "window":
         forecast = Forecast.window(
@@ -155,14 +170,7 @@ def _parse_stationary(top: Mapping[str, Any]) -> Problem:
     sysd = _check_keys(top["system"], "system", _SYSTEM_REQUIRED - {"X"}, {"X"})
     system = StationarySystem.create(sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"],
                                      sysd.get("X"), sysd["V"])
-    fd = top["forecast"]
-    if not isinstance(fd, Mapping):
-        raise ProblemFileError("forecast: expected a table/object")
-    model = fd.get("model")
-    if model not in _FORECAST_KEYS:
-        raise ProblemFileError(f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {model!r}")
-    req, opt = _FORECAST_KEYS[model]
-    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+    fd, model = _forecast_table(top["forecast"])
     if model == "window":
         forecast = StationaryForecast.window(fd["W"], H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
                                              convention=fd.get("convention", "lookahead"))
