@@ -134,7 +134,7 @@ def case_dense(T: int) -> dict:
         cons.append(cp.SOC(9 - xbar[t + 1][0], kx * X[t + 1][0, :]))
     cost += cp.sum_squares(X[T]) + cp.sum_squares(xbar[T])
     problem = cp.Problem(cp.Minimize(cost), cons)
-    from lqgf_opt.stacked.conic import CONSTRAINED_TOLERANCES
+    from lqgf_opt.stacked.constrained_program import CONSTRAINED_TOLERANCES
 
     opts = {k_: v for k_, v in CONSTRAINED_TOLERANCES.items()}
     problem.solve(solver=cp.CLARABEL, **opts)

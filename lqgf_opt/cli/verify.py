@@ -67,6 +67,10 @@ def run(args) -> int:
     routes = crosscheck.select_routes(backends, solvers if solvers is not None else
                                       (None if args.qp_solver is None else ("clarabel", args.qp_solver)))
     problem = read_problem(args.file)
+    if problem.stationary:
+        from .stationary import refuse_verify
+
+        return refuse_verify(problem)
     if problem.constrained:
         # constraints: the routes of the constrained program, exact probabilities (verify/constrained.py)
         from lqgf_opt.cli.constrained import verify_or_exit

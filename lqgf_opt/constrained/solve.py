@@ -57,7 +57,7 @@ def _isolate(st, cons, conflicts, options) -> tuple[list, bool]:
     Returns (positions, confirmed); ``confirmed`` is False if even all of the
     certificate's constraints together solve (then every weighted one is named).
     """
-    from ..stacked.conic import build_conic, solve_conic_clarabel
+    from ..stacked.constrained_program import build_conic, solve_conic_clarabel
 
     best: dict[int, float] = {}
     for pos, _step, w in conflicts:
@@ -123,7 +123,7 @@ def solve_constrained(
     backend : {"cvxpy", "casadi"}
         Modelling layer; both solve with Clarabel.
     options : dict, optional
-        Clarabel settings over :data:`lqgf_opt.stacked.conic.CONSTRAINED_TOLERANCES`.
+        Clarabel settings over :data:`lqgf_opt.stacked.constrained_program.CONSTRAINED_TOLERANCES`.
 
     Returns
     -------
@@ -149,7 +149,7 @@ def solve_constrained(
     """
     from ..closed_form.solver import solve as solve_closed
     from ..stacked import build_structure
-    from ..stacked.conic import build_conic, conic_residuals, solve_conic_clarabel
+    from ..stacked.constrained_program import build_conic, conic_residuals, solve_conic_clarabel
     from ..stacked.constraints import block_values
 
     if backend not in BACKENDS:

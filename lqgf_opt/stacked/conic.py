@@ -1,289 +1,328 @@
-"""The constrained stacked program as one conic problem, and Clarabel on it.
+"""The backend contract: one conic data object, one solution object, one status vocabulary.
 
-``minimise 1/2 v' P v  s.t.  A v + s = b,  s in K`` over ``v = [z; xbar; ubar;
-sigma]`` (:mod:`.constraints`), with ``P = 2 blkdiag(H, Q.., R.., 0)`` so that
-the objective is E J itself.  ``K`` is the zero cone of the equalities
-(responses and mean trajectory) followed by the constraints' cones.
+Every route of the stacked program hands its solver the same kind of data::
 
-The statuses of every route are mapped to one vocabulary (:data:`STATUSES`).
+    minimise    1/2 x' P x + q' x + c
+    subject to  A x + s = b,   s in K = K_1 x K_2 x ...
+
+with ``K_i`` a :class:`Cone` (zero, nonnegative or second-order), in the row
+order of ``A``.  The objective is *the expected cost itself* (``P = 2 H`` for
+the program ``min z' H z``): backends report objectives and multipliers of
+this unscaled problem.  ``scale`` is the one number by which every backend
+multiplies ``P`` and ``q`` before calling its solver (numerical
+conditioning); multipliers are divided by it on the way back.
+
+Multipliers follow Clarabel's convention: ``P x + q + A' y = 0`` with ``y``
+in the dual cone (``y`` free on zero cones, ``y >= 0`` on nonnegative ones).
+
+A row block of the data can carry a *label* (:attr:`ConicData.blocks`), so
+that e.g. an infeasibility certificate can be read back as "constraint 3,
+step 7".
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
-from typing import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..exceptions import ValidationError, missing_dependency
-from .constraints import ConstraintRows, constraint_rows, mean_equality, mean_layout, mean_weight
-from .structure import StackedStructure
+from ..exceptions import ValidationError
 
 __all__ = [
-    "STATUSES", "CONSTRAINED_TOLERANCES", "CONSTRAINED_ATTEMPTS", "ConicProgram",
-    "ConicOutcome", "build_conic", "clarabel_status", "solve_conic_clarabel", "conic_residuals",
+    "CONE_KINDS", "STATUSES", "Cone", "ConicData", "ConicSolution", "Block", "conic_residuals",
 ]
 
-#: The status vocabulary of the constrained routes.
+#: Cone kinds of :class:`Cone`.
+CONE_KINDS = ("zero", "nonneg", "soc")
+
+#: The status vocabulary every backend maps its solver's statuses to.
+#:
+#: * ``optimal``: converged to the requested tolerances;
+#: * ``infeasible``: a primal infeasibility certificate (``ConicSolution.y``);
+#: * ``unbounded``: a dual infeasibility certificate (``ConicSolution.x``);
+#: * ``inaccurate``: the solver stopped near a solution, short of its tolerances;
+#: * ``failed``: no usable point (iteration or time limit, numerical error,
+#:   divergence, solver error).
 STATUSES = ("optimal", "infeasible", "unbounded", "inaccurate", "failed")
 
-#: Clarabel tolerances of the constrained program.  Second-order-cone
-#: solutions are accurate to about the square root of the tolerance; 1e-9
-#: on the gaps and residuals gives costs of the two routes within 1e-8
-#: relative on the robot (the verify check is 1e-6) while Clarabel still
-#: ends at ``Solved``: at 1e-10 it stalls at ``AlmostSolved`` on the robot's
-#: binding input boxes.
-CONSTRAINED_TOLERANCES = {
-    "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "tol_ktratio": 1e-7,
-    "iterative_refinement_reltol": 1e-13, "iterative_refinement_abstol": 1e-12,
-    "iterative_refinement_max_iter": 10, "direct_solve_method": "qdldl",
-    "max_iter": 200,
-}
-#: Settings tried in turn over :data:`CONSTRAINED_TOLERANCES` when Clarabel
-#: stops short of ``Solved`` for accuracy reasons (not for infeasibility):
-#: less static regularisation, Clarabel's default, and last Clarabel's
-#: default tolerances (1e-8; costs then still agree to ~1e-8 relative).
-CONSTRAINED_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {},
-                        {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8, "tol_ktratio": 1e-6})
 
-_MAP = {
-    "Solved": "optimal", "PrimalInfeasible": "infeasible", "AlmostPrimalInfeasible": "infeasible",
-    "DualInfeasible": "unbounded", "AlmostDualInfeasible": "unbounded", "AlmostSolved": "inaccurate",
-}
-_RETRY = ("AlmostSolved", "MaxIterations", "MaxTime", "NumericalError", "InsufficientProgress")
-
-
-def clarabel_status(status: str) -> str:
-    """Clarabel's status in the vocabulary of :data:`STATUSES`."""
-    return _MAP.get(str(status), "failed")
-
-
-@dataclass(frozen=True, eq=False)
-class ConicProgram:
-    """Conic data of the constrained program.
+@dataclass(frozen=True)
+class Cone:
+    """One cone of the product ``K``.
 
     Attributes
     ----------
-    structure : StackedStructure
-    constraints : tuple
-        The expanded constraints, aligned with ``rows.blocks[*].position``.
-    P : scipy.sparse.csc_matrix, shape (nv, nv)
-    A : scipy.sparse.csc_matrix, shape (rows, nv)
-    b : ndarray
-    cones : list of (kind, dim)
-        ``("zero", neq)`` first, then ``rows.cones``.
-    neq : int
-        Equality rows (responses, then the mean trajectory).
-    rows : ConstraintRows
-        The constraint rows (``A[neq:]``, ``b[neq:]``).
-    nv : int
-    build_s : float
+    kind : {"zero", "nonneg", "soc"}
+        ``zero``: ``s = 0`` (equalities ``A x = b``); ``nonneg``: ``s >= 0``
+        (``A x <= b``); ``soc``: ``s_0 >= ||s_1..||_2`` (``dim >= 1``).
+    dim : int
+        Number of rows.
     """
 
-    structure: StackedStructure
-    constraints: tuple
-    P: sp.csc_matrix
-    A: sp.csc_matrix
-    b: np.ndarray
-    cones: list
-    neq: int
-    rows: ConstraintRows
-    nv: int
-    build_s: float
+    kind: str
+    dim: int
 
-    def split(self, v: np.ndarray):
-        """(z, xbar (T+1, n), ubar (T, m), sigma) of a solution vector."""
-        lay = mean_layout(self.structure)
-        z, xb, ub = lay.split(np.asarray(v)[: lay.nv])
-        return z, xb, ub, np.asarray(v)[lay.nv:]
+    def __post_init__(self) -> None:
+        if self.kind not in CONE_KINDS:
+            raise ValidationError(f"cone kind must be one of {list(CONE_KINDS)}, found {self.kind!r}")
+        if int(self.dim) != self.dim or self.dim < (1 if self.kind == "soc" else 0):
+            raise ValidationError(f"cone {self.kind!r}: dimension must be a non-negative integer"
+                                  f"{' >= 1' if self.kind == 'soc' else ''}, found {self.dim!r}")
+        object.__setattr__(self, "dim", int(self.dim))
 
 
-def build_conic(st: StackedStructure, constraints: Sequence) -> ConicProgram:
-    """Assemble the constrained program's conic data (pure scipy).
+@dataclass(frozen=True)
+class Block:
+    """A labelled range of rows ``start .. stop-1`` of the conic data."""
 
-    Parameters
-    ----------
-    st : StackedStructure
-        Without probes.
-    constraints : sequence of ChanceConstraint / ExpectedConstraint
-
-    Returns
-    -------
-    ConicProgram
-    """
-    if st.probes:
-        raise ValidationError("the constrained program is built without probe columns")
-    t0 = time.perf_counter()
-    lay = mean_layout(st)
-    rows = constraint_rows(st, constraints)
-    nv = lay.nv + rows.n_aux
-    Aeq, beq = st.equality()
-    Am, bm = mean_equality(st)
-    pad = sp.csc_matrix((Aeq.shape[0], nv - lay.nz))
-    A = sp.vstack([sp.hstack([Aeq, pad]), sp.hstack([Am, sp.csc_matrix((Am.shape[0], rows.n_aux))]),
-                   rows.A], format="csc")
-    b = np.concatenate([beq, bm, rows.b])
-    P = 2.0 * sp.block_diag([st.objective(), mean_weight(st), sp.csc_matrix((rows.n_aux, rows.n_aux))],
-                            format="csc")
-    neq = Aeq.shape[0] + Am.shape[0]
-    cones = [("zero", neq)] + list(rows.cones)
-    return ConicProgram(structure=st, constraints=tuple(constraints), P=P, A=A, b=b, cones=cones,
-                        neq=neq, rows=rows, nv=nv, build_s=time.perf_counter() - t0)
-
-
-def _clarabel(extra: str):
-    try:
-        import clarabel
-    except ImportError:
-        raise missing_dependency("clarabel", extra) from None
-    return clarabel
+    label: str
+    start: int
+    stop: int
 
 
 @dataclass(frozen=True, eq=False)
-class ConicOutcome:
-    """One solve of the constrained program (any route).
+class ConicData:
+    """Conic QP data (see the module docstring).
+
+    Attributes
+    ----------
+    P : scipy.sparse.csc_matrix, shape (nx, nx)
+        Symmetric PSD, both triangles stored.
+    q : ndarray, shape (nx,)
+    A : scipy.sparse.csc_matrix, shape (nc, nx)
+    b : ndarray, shape (nc,)
+    cones : tuple of Cone
+        Dimensions add up to ``nc``.
+    constant : float
+        ``c`` of the objective.
+    scale : float
+        Positive factor applied to ``P`` and ``q`` inside every backend.
+    blocks : tuple of Block
+        Labelled row ranges (optional, for messages and certificates).
+    meta : dict
+        Free-form provenance (who built the data, timings).
+
+    Raises
+    ------
+    ValidationError
+        Inconsistent shapes, cone dimensions that do not add up, a
+        non-positive scale or non-finite entries.
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp, numpy as np
+    >>> d = ConicData.create(sp.identity(2), np.zeros(2), np.ones((1, 2)), np.ones(1), [("zero", 1)])
+    >>> d.shape, d.equality_only
+    ((1, 2), True)
+    """
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    A: sp.csc_matrix
+    b: np.ndarray
+    cones: tuple
+    constant: float = 0.0
+    scale: float = 1.0
+    blocks: tuple = ()
+    meta: dict = field(default_factory=dict)
+
+    @staticmethod
+    def create(
+        P: Any,
+        q: Any,
+        A: Any,
+        b: Any,
+        cones: Sequence[Cone | tuple[str, int]],
+        *,
+        constant: float = 0.0,
+        scale: float = 1.0,
+        blocks: Sequence[Block | tuple[str, int, int]] = (),
+        meta: dict | None = None,
+    ) -> "ConicData":
+        """Build and check conic data (sparse CSC copies, cones as :class:`Cone`)."""
+        P = sp.csc_matrix(P, dtype=float)
+        A = sp.csc_matrix(A, dtype=float)
+        q = np.asarray(q, dtype=float).ravel()
+        b = np.asarray(b, dtype=float).ravel()
+        cones = tuple(c if isinstance(c, Cone) else Cone(*c) for c in cones)
+        blocks = tuple(k if isinstance(k, Block) else Block(*k) for k in blocks)
+        nc, nx = A.shape
+        if P.shape != (nx, nx) or q.size != nx or b.size != nc:
+            raise ValidationError(
+                f"conic data: inconsistent shapes, P {P.shape}, q {q.shape}, A {A.shape}, b {b.shape}"
+            )
+        total = sum(c.dim for c in cones)
+        if total != nc:
+            raise ValidationError(f"conic data: cone dimensions add up to {total}, A has {nc} rows")
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValidationError(f"conic data: scale must be positive and finite, found {scale!r}")
+        for name, arr in (("P", P.data), ("q", q), ("A", A.data), ("b", b)):
+            if not np.all(np.isfinite(arr)):
+                raise ValidationError(f"conic data: {name} has non-finite entries")
+        for blk in blocks:
+            if not 0 <= blk.start <= blk.stop <= nc:
+                raise ValidationError(f"conic data: block {blk.label!r} rows {blk.start}..{blk.stop} "
+                                      f"outside 0..{nc}")
+        return ConicData(P=P, q=q, A=A, b=b, cones=cones, constant=float(constant), scale=float(scale),
+                         blocks=blocks, meta=dict(meta or {}))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, unknowns)`` of A."""
+        return self.A.shape
+
+    @property
+    def nx(self) -> int:
+        return int(self.A.shape[1])
+
+    @property
+    def equality_only(self) -> bool:
+        """True when every non-empty cone is a zero cone (an equality-constrained QP)."""
+        return all(c.kind == "zero" or c.dim == 0 for c in self.cones)
+
+    @property
+    def cone_kinds(self) -> frozenset:
+        """The cone kinds present (zero-dimensional cones ignored)."""
+        return frozenset(c.kind for c in self.cones if c.dim)
+
+    def cone_slices(self) -> list[tuple[Cone, slice]]:
+        """Each cone with its rows."""
+        out, start = [], 0
+        for c in self.cones:
+            out.append((c, slice(start, start + c.dim)))
+            start += c.dim
+        return out
+
+    def objective(self, x: np.ndarray) -> float:
+        """``1/2 x' P x + q' x + c`` (unscaled)."""
+        x = np.asarray(x, dtype=float).ravel()
+        return float(0.5 * x @ (self.P @ x) + self.q @ x + self.constant)
+
+    def with_rows(self, A_extra: Any, b_extra: Any, cones: Sequence[Cone | tuple[str, int]],
+                  label: str | None = None) -> "ConicData":
+        """A copy with further rows (and their cones) appended after the existing ones.
+
+        This is how constraints on the responses (chance constraints as
+        second-order cones, budgets) are added to a program's data.
+        """
+        A2 = sp.csc_matrix(A_extra, dtype=float)
+        start = self.A.shape[0]
+        blocks = self.blocks + ((Block(label, start, start + A2.shape[0]),) if label else ())
+        return ConicData.create(
+            self.P, self.q, sp.vstack([self.A, A2]).tocsc(), np.concatenate([self.b, np.ravel(b_extra)]),
+            self.cones + tuple(c if isinstance(c, Cone) else Cone(*c) for c in cones),
+            constant=self.constant, scale=self.scale, blocks=blocks, meta=self.meta,
+        )
+
+    def scaled(self, scale: float) -> "ConicData":
+        """The same problem with another :attr:`scale`."""
+        return replace(self, scale=float(scale))
+
+
+@dataclass(frozen=True, eq=False)
+class ConicSolution:
+    """What every backend's ``solve(data, options)`` returns.
 
     Attributes
     ----------
     status : str
         One of :data:`STATUSES`.
-    solver_status : str
+    raw_status : str
         The solver's own status (of the last attempt).
-    v : ndarray or None
-        Primal solution (None unless a point was returned).
+    x : ndarray or None
+        Primal point (``None`` when the solver returned none).
     y : ndarray or None
-        Multipliers in Clarabel's convention ``P v + A' y = 0``, over all rows;
-        for ``infeasible`` the certificate.
+        Multipliers, ``P x + q + A' y = 0`` (unscaled); for ``infeasible``
+        the certificate.
     iterations : int
-    build_s, solve_s : float
+    solve_s : float
+        Wall-clock seconds of every attempt (setup plus solve).
+    attempts : tuple of str
+        Raw status of each attempt, in order.
+    settings : dict
+        Solver settings of the last attempt.
     info : dict
-        Solver-reported residuals and gaps.
-    attempts : list of str
-    label : str
-        ``"cvxpy/clarabel"`` or ``"casadi/clarabel"``.
+        Solver-reported residuals and gaps (``solver_*`` keys).
+    reason : str
+        Why the status is not ``optimal`` (empty otherwise).
     """
 
     status: str
-    solver_status: str
-    v: np.ndarray | None
+    raw_status: str
+    x: np.ndarray | None
     y: np.ndarray | None
-    iterations: int
-    build_s: float
-    solve_s: float
-    info: dict
-    attempts: list
-    label: str
+    iterations: int = 0
+    solve_s: float = 0.0
+    attempts: tuple = ()
     settings: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValidationError(f"status must be one of {list(STATUSES)}, found {self.status!r}")
+
+    @property
+    def optimal(self) -> bool:
+        return self.status == "optimal"
 
 
-def _attempts(options: dict | None) -> list[dict]:
-    out: list[dict] = []
-    for step in CONSTRAINED_ATTEMPTS:
-        merged = {**CONSTRAINED_TOLERANCES, **step, **(options or {})}
-        if merged not in out:
-            out.append(merged)
-    return out
+def _soc_distance(s: np.ndarray) -> float:
+    """Euclidean distance of ``s`` to the second-order cone."""
+    t, v = s[0], s[1:]
+    nv = float(np.linalg.norm(v))
+    if nv <= t:
+        return 0.0
+    if nv <= -t:
+        return float(np.linalg.norm(s))
+    return (nv - t) / np.sqrt(2.0)
 
 
-def solve_conic_clarabel(
-    P: sp.spmatrix, A: sp.spmatrix, b: np.ndarray, cones: Sequence[tuple[str, int]], *,
-    options: dict | None = None, label: str = "clarabel", extra: str = "cvxpy", build_s: float = 0.0,
-) -> ConicOutcome:
-    """Clarabel's own API on conic data; statuses mapped, nothing raised for a failed solve.
+def conic_residuals(data: ConicData, x: np.ndarray, y: np.ndarray | None = None) -> dict[str, float | None]:
+    """Recomputed KKT residuals of a point, relative to the data's scale.
 
     Parameters
     ----------
-    P, A, b, cones
-        ``minimise 1/2 v'Pv  s.t.  A v + s = b, s in K`` (cones as (kind, dim),
-        kind in "zero", "nonneg", "soc").
-    options : dict, optional
-        Clarabel settings over :data:`CONSTRAINED_TOLERANCES`.
-
-    Returns
-    -------
-    ConicOutcome
-    """
-    clarabel = _clarabel(extra)
-    from .clarabel_qp import clarabel_settings
-
-    objs = []
-    for kind, dim in cones:
-        if kind == "zero":
-            objs.append(clarabel.ZeroConeT(int(dim)))
-        elif kind == "nonneg":
-            objs.append(clarabel.NonnegativeConeT(int(dim)))
-        elif kind == "soc":
-            objs.append(clarabel.SecondOrderConeT(int(dim)))
-        else:
-            raise ValidationError(f"{label}: unknown cone kind {kind!r}")
-    Pu = sp.csc_matrix(sp.triu(sp.csc_matrix(P)))
-    A = sp.csc_matrix(A)
-    q = np.zeros(A.shape[1])
-    attempts: list[str] = []
-    t0 = time.perf_counter()
-    for opts in _attempts(options):
-        solver = clarabel.DefaultSolver(Pu, q, A, np.asarray(b, dtype=float), objs,
-                                        clarabel_settings(extra=extra, **opts))
-        sol = solver.solve()
-        st = str(sol.status)
-        attempts.append(st)
-        if st not in _RETRY:
-            break
-    solve_s = time.perf_counter() - t0
-    status = clarabel_status(st)
-    v = np.asarray(sol.x, dtype=float) if status in ("optimal", "inaccurate") else None
-    y = np.asarray(sol.z, dtype=float)
-    if v is not None and not np.all(np.isfinite(v)):
-        status, v = "failed", None
-    info = {"res_primal": float(sol.r_prim), "res_dual": float(sol.r_dual)}
-    try:
-        full = solver.get_info()
-        info.update(gap_abs=float(full.gap_abs), gap_rel=float(full.gap_rel))
-    except AttributeError:
-        pass
-    return ConicOutcome(status=status, solver_status=st, v=v, y=y, iterations=int(sol.iterations),
-                        build_s=build_s, solve_s=solve_s, info=info, attempts=attempts, label=label,
-                        settings=dict(opts))
-
-
-def conic_residuals(prog: ConicProgram, v: np.ndarray, y: np.ndarray | None) -> dict:
-    """KKT residuals recomputed from the program's own data.
+    data : ConicData
+    x : ndarray
+    y : ndarray, optional
+        Multipliers (convention ``P x + q + A' y = 0``).
 
     Returns
     -------
     dict
-        ``primal``: ||A_eq v - b_eq||_inf / (1 + ||b||_inf); ``cone``: the
-        largest cone violation of ``s = b - A v`` (relative to 1 + ||b||_inf);
-        ``stationarity``: ||P v + A' y||_inf / (1 + ||P v||_inf);
-        ``complementarity``: |s' y| / (1 + |v'Pv/2|); ``dual_cone``: largest
-        violation of y in K*.  The last three are None without multipliers.
+        ``primal``: distance of ``s = b - A x`` to ``K`` (inf-norm on zero and
+        nonnegative rows, Euclidean per SOC), over ``1 + ||b||_inf``;
+        ``stationarity``: ``||P x + q + A' y||_inf / (1 + ||P x||_inf + ||q||_inf)``
+        (None without ``y``); ``complementarity``: ``|s' y| / (1 + |x' P x|)``
+        over the non-zero cones (0 for an equality-only QP, None without ``y``).
     """
-    v = np.asarray(v, dtype=float)
-    r = prog.b - prog.A @ v
-    bscale = 1.0 + float(np.max(np.abs(prog.b), initial=0.0))
-    out: dict = {"primal": float(np.max(np.abs(r[: prog.neq]), initial=0.0)) / bscale}
-
-    def cone_violation(vec):
-        worst = 0.0
-        for blk in prog.rows.blocks:
-            seg = vec[prog.neq + blk.row0: prog.neq + blk.row0 + blk.dim]
-            if blk.kind == "soc":
-                worst = max(worst, float(np.linalg.norm(seg[1:]) - seg[0]))
-            else:
-                worst = max(worst, float(-seg.min()))
-        return worst
-
-    out["cone"] = cone_violation(r) / bscale
+    x = np.asarray(x, dtype=float).ravel()
+    s = data.b - data.A @ x
+    worst = 0.0
+    for cone, rows in data.cone_slices():
+        if cone.dim == 0:
+            continue
+        sc = s[rows]
+        if cone.kind == "zero":
+            worst = max(worst, float(np.max(np.abs(sc))))
+        elif cone.kind == "nonneg":
+            worst = max(worst, float(np.max(-sc, initial=0.0)))
+        else:
+            worst = max(worst, _soc_distance(sc))
+    primal = worst / (1.0 + float(np.max(np.abs(data.b), initial=0.0)))
     if y is None:
-        out.update(stationarity=None, complementarity=None, dual_cone=None)
-        return out
-    y = np.asarray(y, dtype=float)
-    Pv = prog.P @ v
-    g = Pv + prog.A.T @ y
-    out["stationarity"] = float(np.max(np.abs(g), initial=0.0) / (1.0 + np.max(np.abs(Pv), initial=0.0)))
-    obj = 0.5 * float(v @ Pv)
-    out["complementarity"] = abs(float(r[prog.neq:] @ y[prog.neq:])) / (1.0 + abs(obj))
-    out["dual_cone"] = cone_violation(y) / (1.0 + float(np.max(np.abs(y), initial=0.0)))
-    return out
+        return {"primal": primal, "stationarity": None, "complementarity": None}
+    y = np.asarray(y, dtype=float).ravel()
+    Px = data.P @ x
+    g = Px + data.q + data.A.T @ y
+    den = 1.0 + float(np.max(np.abs(Px), initial=0.0)) + float(np.max(np.abs(data.q), initial=0.0))
+    stat = float(np.max(np.abs(g), initial=0.0)) / den
+    comp = 0.0
+    for cone, rows in data.cone_slices():
+        if cone.kind != "zero" and cone.dim:
+            comp += float(s[rows] @ y[rows])
+    comp = abs(comp) / (1.0 + abs(float(x @ Px)))
+    return {"primal": primal, "stationarity": stat, "complementarity": comp}

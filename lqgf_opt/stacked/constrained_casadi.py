@@ -37,7 +37,7 @@ import scipy.sparse as sp
 
 from ..model.constraints import ChanceConstraint
 from .casadi_backend import _casadi, _to_scipy, build_casadi
-from .conic import ConicOutcome, ConicProgram, solve_conic_clarabel
+from .constrained_program import ConicOutcome, ConicProgram, solve_conic_clarabel
 from .constraints import _direction, _slab_index, chance_kappa, mean_layout
 from .structure import StackedStructure, psd_factor
 
@@ -131,11 +131,11 @@ def build_conic_casadi(st: StackedStructure, constraints: Sequence, like: ConicP
     bm = -np.asarray(em, dtype=float).ravel()
     Ac = -_to_scipy(Jc)
     bc = np.asarray(ec, dtype=float).ravel()
-    Aeq = sp.hstack([qp.A, sp.csc_matrix((qp.A.shape[0], nv - lay.nz))])
+    Aeq = sp.hstack([qp.A, sp.csc_matrix((qp.A.shape[0], nv - lay.nz))])  # qp: ConicData of the responses
     A = sp.vstack([Aeq, Am, Ac], format="csc")
     b = np.concatenate([qp.b, bm, bc])
     Pm = sp.block_diag([*s.Q, *s.R])
-    P = sp.block_diag([qp.Hess, 2.0 * Pm, sp.csc_matrix((n_aux, n_aux))], format="csc")
+    P = sp.block_diag([qp.P, 2.0 * Pm, sp.csc_matrix((n_aux, n_aux))], format="csc")
     return P, A, b, time.perf_counter() - t0
 
 

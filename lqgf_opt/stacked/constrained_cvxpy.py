@@ -3,8 +3,8 @@
 One variable ``v = [z; xbar; ubar; sigma]``, the objective ``v' (P/2) v``
 (``psd_wrap``), the equalities as one sparse constraint, every chance side
 as one vectorised linear inequality and every cone as a ``cp.SOC`` over
-rows of :func:`lqgf_opt.stacked.conic.build_conic`'s data.  CVXPY's status is
-mapped to the vocabulary of :data:`lqgf_opt.stacked.conic.STATUSES`; CVXPY
+rows of :func:`lqgf_opt.stacked.constrained_program.build_conic`'s data.  CVXPY's status is
+mapped to the vocabulary of :data:`lqgf_opt.stacked.constrained_program.STATUSES`; CVXPY
 returns no certificate for an infeasible problem, so the caller reads it off
 Clarabel's own API on the same data (:func:`.conic.solve_conic_clarabel`).
 """
@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from .conic import ConicOutcome, ConicProgram, _attempts, clarabel_status
+from .constrained_program import ConicOutcome, ConicProgram, _attempts, clarabel_status
 
 __all__ = ["solve_conic_cvxpy"]
 
@@ -32,7 +32,7 @@ def solve_conic_cvxpy(prog: ConicProgram, *, options: dict | None = None) -> Con
     ----------
     prog : ConicProgram
     options : dict, optional
-        Clarabel settings over :data:`~lqgf_opt.stacked.conic.CONSTRAINED_TOLERANCES`.
+        Clarabel settings over :data:`~lqgf_opt.stacked.constrained_program.CONSTRAINED_TOLERANCES`.
 
     Returns
     -------
