@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from ..exceptions import ValidationError, missing_dependency
+from ..exceptions import ValidationError
 from .constraints import ConstraintRows, constraint_rows, mean_equality, mean_layout, mean_weight
 from .structure import StackedStructure
 
@@ -133,14 +133,6 @@ def build_conic(st: StackedStructure, constraints: Sequence) -> ConicProgram:
                         neq=neq, rows=rows, nv=nv, build_s=time.perf_counter() - t0)
 
 
-def _clarabel(extra: str):
-    try:
-        import clarabel
-    except ImportError:
-        raise missing_dependency("clarabel", extra) from None
-    return clarabel
-
-
 @dataclass(frozen=True, eq=False)
 class ConicOutcome:
     """One solve of the constrained program (any route).
@@ -191,13 +183,17 @@ def solve_conic_clarabel(
     P: sp.spmatrix, A: sp.spmatrix, b: np.ndarray, cones: Sequence[tuple[str, int]], *,
     options: dict | None = None, label: str = "clarabel", extra: str = "cvxpy", build_s: float = 0.0,
 ) -> ConicOutcome:
-    """Clarabel's own API on conic data; statuses mapped, nothing raised for a failed solve.
+    """The contract's Clarabel backend (:func:`.clarabel_qp.solve_clarabel`) on the constrained data.
+
+    Each of :data:`CONSTRAINED_ATTEMPTS` (over :data:`CONSTRAINED_TOLERANCES`
+    and ``options``) is handed to the backend in turn while Clarabel stops
+    short of ``Solved`` for accuracy reasons.  Nothing is raised for a failed
+    solve; the status is in the contract's vocabulary.
 
     Parameters
     ----------
     P, A, b, cones
-        ``minimise 1/2 v'Pv  s.t.  A v + s = b, s in K`` (cones as (kind, dim),
-        kind in "zero", "nonneg", "soc").
+        ``minimise 1/2 v'Pv  s.t.  A v + s = b, s in K`` (cones as (kind, dim)).
     options : dict, optional
         Clarabel settings over :data:`CONSTRAINED_TOLERANCES`.
 
@@ -205,47 +201,25 @@ def solve_conic_clarabel(
     -------
     ConicOutcome
     """
-    clarabel = _clarabel(extra)
-    from .clarabel_qp import clarabel_settings
+    from .clarabel_qp import solve_clarabel
+    from .conic import ConicData
 
-    objs = []
-    for kind, dim in cones:
-        if kind == "zero":
-            objs.append(clarabel.ZeroConeT(int(dim)))
-        elif kind == "nonneg":
-            objs.append(clarabel.NonnegativeConeT(int(dim)))
-        elif kind == "soc":
-            objs.append(clarabel.SecondOrderConeT(int(dim)))
-        else:
-            raise ValidationError(f"{label}: unknown cone kind {kind!r}")
-    Pu = sp.csc_matrix(sp.triu(sp.csc_matrix(P)))
-    A = sp.csc_matrix(A)
-    q = np.zeros(A.shape[1])
+    data = ConicData.create(sp.csc_matrix(P), np.zeros(A.shape[1]), sp.csc_matrix(A),
+                            np.asarray(b, dtype=float), list(cones))
     attempts: list[str] = []
     t0 = time.perf_counter()
     for opts in _attempts(options):
-        solver = clarabel.DefaultSolver(Pu, q, A, np.asarray(b, dtype=float), objs,
-                                        clarabel_settings(extra=extra, **opts))
-        sol = solver.solve()
-        st = str(sol.status)
-        attempts.append(st)
-        if st not in _RETRY:
+        sol = solve_clarabel(data, opts, route=label, extra=extra)
+        attempts.extend(sol.attempts)
+        if sol.raw_status not in _RETRY:
             break
     solve_s = time.perf_counter() - t0
-    status = clarabel_status(st)
-    v = np.asarray(sol.x, dtype=float) if status in ("optimal", "inaccurate") else None
-    y = np.asarray(sol.z, dtype=float)
-    if v is not None and not np.all(np.isfinite(v)):
-        status, v = "failed", None
-    info = {"res_primal": float(sol.r_prim), "res_dual": float(sol.r_dual)}
-    try:
-        full = solver.get_info()
-        info.update(gap_abs=float(full.gap_abs), gap_rel=float(full.gap_rel))
-    except AttributeError:
-        pass
-    return ConicOutcome(status=status, solver_status=st, v=v, y=y, iterations=int(sol.iterations),
-                        build_s=build_s, solve_s=solve_s, info=info, attempts=attempts, label=label,
-                        settings=dict(opts))
+    status = sol.status
+    v = sol.x if status in ("optimal", "inaccurate") else None
+    info = {k.replace("solver_", ""): v_ for k, v_ in sol.info.items()}
+    return ConicOutcome(status=status, solver_status=sol.raw_status, v=v, y=sol.y,
+                        iterations=int(sol.iterations), build_s=build_s, solve_s=solve_s, info=info,
+                        attempts=attempts, label=label, settings=dict(sol.settings))
 
 
 def conic_residuals(prog: ConicProgram, v: np.ndarray, y: np.ndarray | None) -> dict:
