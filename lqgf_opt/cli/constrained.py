@@ -29,8 +29,11 @@ def solve_or_exit(problem, backend: str = "cvxpy", options: dict | None = None):
     """(solution, 0) or (None, exit status) after printing the failure on stderr."""
     from ..constrained import solve_constrained
 
+    from ..stacked.progress import stderr_progress
+
+    progress = stderr_progress() if sys.stderr.isatty() else None
     try:
-        return solve_constrained(problem, backend=backend, options=options), 0
+        return solve_constrained(problem, backend=backend, options=options, progress=progress), 0
     except InfeasibleError as exc:
         return None, _fail(str(exc), EXIT_INFEASIBLE)
     except SolverError as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -112,6 +113,8 @@ def solve_constrained(
     *,
     backend: str = "cvxpy",
     options: dict | None = None,
+    progress=None,
+    force: bool = False,
 ) -> ConstrainedSolution:
     """The best causal affine policy of a problem with constraints.
 
@@ -124,6 +127,10 @@ def solve_constrained(
         Modelling layer; both solve with Clarabel.
     options : dict, optional
         Clarabel settings over :data:`lqgf_opt.stacked.constrained_program.CONSTRAINED_TOLERANCES`.
+    progress : callable, optional
+        Progress events (:func:`lqgf_opt.stacked.progress.stderr_progress`).
+    force : bool
+        Skip the memory estimate.
 
     Returns
     -------
@@ -139,6 +146,9 @@ def solve_constrained(
         the message gives the status.
     ValidationError
         Unknown backend.
+    ProblemTooLargeError
+        The stacked program of the problem without its constraints already
+        exceeds the memory estimate (a lower bound: the cones add rows).
 
     Examples
     --------
@@ -154,9 +164,18 @@ def solve_constrained(
 
     if backend not in BACKENDS:
         raise ValidationError(f"backend: must be one of {list(BACKENDS)}, found {backend!r}")
+    from ..stacked.progress import emit
+    from ..stacked.size import check_size
+
     cons = problem.constraints
+    t0 = time.perf_counter()
+    route = f"{backend}/clarabel"
+    if not force:
+        check_size(problem.unconstrained(), routes=[route], progress=progress)
+    emit(progress, route, "build", t0, f"{len(cons)} constraints")
     st = build_structure(problem.system, problem.forecast)
     prog = build_conic(st, cons)
+    emit(progress, route, "solve", t0, f"{prog.nv} unknowns, {len(prog.cones) - 1} cones")
     extra: dict = {}
     if backend == "cvxpy":
         from ..stacked.constrained_cvxpy import solve_conic_cvxpy
@@ -165,7 +184,8 @@ def solve_constrained(
     else:
         from ..stacked.constrained_casadi import solve_conic_casadi
 
-        out, extra = solve_conic_casadi(st, cons, prog, options=options)
+        out, extra = solve_conic_casadi(st, cons, prog, options=options, progress=progress)
+    emit(progress, route, "done", t0, out.status)
     if out.status == "infeasible":
         y = out.y
         source = out.label

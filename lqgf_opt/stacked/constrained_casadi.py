@@ -152,9 +152,9 @@ def compare_conic(like: ConicProgram, P, A, b) -> dict:
 
 
 def solve_conic_casadi(st: StackedStructure, constraints: Sequence, like: ConicProgram, *,
-                       options: dict | None = None) -> tuple[ConicOutcome, dict]:
+                       options: dict | None = None, progress=None) -> tuple[ConicOutcome, dict]:
     """Build in CasADi, solve with Clarabel's API; also return :func:`compare_conic`."""
     P, A, b, build_s = build_conic_casadi(st, constraints, like)
     out = solve_conic_clarabel(P, A, b, like.cones, options=options, label="casadi/clarabel",
-                               extra="casadi", build_s=build_s)
+                               extra="casadi", build_s=build_s, progress=progress)
     return out, compare_conic(like, P, A, b)

@@ -182,6 +182,7 @@ def _attempts(options: dict | None) -> list[dict]:
 def solve_conic_clarabel(
     P: sp.spmatrix, A: sp.spmatrix, b: np.ndarray, cones: Sequence[tuple[str, int]], *,
     options: dict | None = None, label: str = "clarabel", extra: str = "cvxpy", build_s: float = 0.0,
+    progress=None,
 ) -> ConicOutcome:
     """The contract's Clarabel backend (:func:`.clarabel_qp.solve_clarabel`) on the constrained data.
 
@@ -196,6 +197,8 @@ def solve_conic_clarabel(
         ``minimise 1/2 v'Pv  s.t.  A v + s = b, s in K`` (cones as (kind, dim)).
     options : dict, optional
         Clarabel settings over :data:`CONSTRAINED_TOLERANCES`.
+    progress : callable, optional
+        Progress events (:mod:`.progress`), e.g. :func:`.progress.stderr_progress`.
 
     Returns
     -------
@@ -209,7 +212,7 @@ def solve_conic_clarabel(
     attempts: list[str] = []
     t0 = time.perf_counter()
     for opts in _attempts(options):
-        sol = solve_clarabel(data, opts, route=label, extra=extra)
+        sol = solve_clarabel(data, opts, route=label, extra=extra, progress=progress)
         attempts.extend(sol.attempts)
         if sol.raw_status not in _RETRY:
             break
