@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,40 @@ def _conflicts(prog, y: np.ndarray) -> list[tuple[int, Any, float]]:
     return out
 
 
+#: Constraints whose largest certificate weight is at least this fraction of
+#: the largest are the first candidates for the conflict.  An interior-point
+#: certificate is not sparse (constraints that play no part can carry a few
+#: per cent), so the candidates are then confirmed by solving them alone.
+CERTIFICATE_RTOL = 0.1
+
+
+def _isolate(st, cons, conflicts, options) -> tuple[list, bool]:
+    """The smallest certificate-ordered set of constraints that is infeasible on its own.
+
+    Returns (positions, confirmed); ``confirmed`` is False if even all of the
+    certificate's constraints together solve (then every weighted one is named).
+    """
+    from ..stacked.constrained_program import build_conic, solve_conic_clarabel
+
+    best: dict[int, float] = {}
+    for pos, _step, w in conflicts:
+        best[pos] = max(best.get(pos, 0.0), w)
+    order = sorted(best, key=lambda p: -best[p])
+    if not order:
+        return [], False
+    top = best[order[0]]
+    k = sum(1 for p in order if best[p] >= CERTIFICATE_RTOL * top)
+    while k <= len(order):
+        subset = sorted(order[:k])
+        prog = build_conic(st, [cons[p] for p in subset])
+        out = solve_conic_clarabel(prog.P, prog.A, prog.b, prog.cones, options=options,
+                                   label="conflict check")
+        if out.status == "infeasible":
+            return subset, True
+        k += 1
+    return sorted(order), False
+
+
 def _infeasible_message(problem: Problem, conflicts: list, label: str) -> str:
     cons = problem.constraints
     if not conflicts:
@@ -78,6 +113,8 @@ def solve_constrained(
     *,
     backend: str = "cvxpy",
     options: dict | None = None,
+    progress=None,
+    force: bool = False,
 ) -> ConstrainedSolution:
     """The best causal affine policy of a problem with constraints.
 
@@ -89,7 +126,11 @@ def solve_constrained(
     backend : {"cvxpy", "casadi"}
         Modelling layer; both solve with Clarabel.
     options : dict, optional
-        Clarabel settings over :data:`lqgf_opt.stacked.conic.CONSTRAINED_TOLERANCES`.
+        Clarabel settings over :data:`lqgf_opt.stacked.constrained_program.CONSTRAINED_TOLERANCES`.
+    progress : callable, optional
+        Progress events (:func:`lqgf_opt.stacked.progress.stderr_progress`).
+    force : bool
+        Skip the memory estimate.
 
     Returns
     -------
@@ -105,6 +146,9 @@ def solve_constrained(
         the message gives the status.
     ValidationError
         Unknown backend.
+    ProblemTooLargeError
+        The stacked program of the problem without its constraints already
+        exceeds the memory estimate (a lower bound: the cones add rows).
 
     Examples
     --------
@@ -115,14 +159,23 @@ def solve_constrained(
     """
     from ..closed_form.solver import solve as solve_closed
     from ..stacked import build_structure
-    from ..stacked.conic import build_conic, conic_residuals, solve_conic_clarabel
+    from ..stacked.constrained_program import build_conic, conic_residuals, solve_conic_clarabel
     from ..stacked.constraints import block_values
 
     if backend not in BACKENDS:
         raise ValidationError(f"backend: must be one of {list(BACKENDS)}, found {backend!r}")
+    from ..stacked.progress import emit
+    from ..stacked.size import check_size
+
     cons = problem.constraints
+    t0 = time.perf_counter()
+    route = f"{backend}/clarabel"
+    if not force:
+        check_size(problem.unconstrained(), routes=[route], progress=progress)
+    emit(progress, route, "build", t0, f"{len(cons)} constraints")
     st = build_structure(problem.system, problem.forecast)
     prog = build_conic(st, cons)
+    emit(progress, route, "solve", t0, f"{prog.nv} unknowns, {len(prog.cones) - 1} cones")
     extra: dict = {}
     if backend == "cvxpy":
         from ..stacked.constrained_cvxpy import solve_conic_cvxpy
@@ -131,7 +184,8 @@ def solve_constrained(
     else:
         from ..stacked.constrained_casadi import solve_conic_casadi
 
-        out, extra = solve_conic_casadi(st, cons, prog, options=options)
+        out, extra = solve_conic_casadi(st, cons, prog, options=options, progress=progress)
+    emit(progress, route, "done", t0, out.status)
     if out.status == "infeasible":
         y = out.y
         source = out.label
@@ -141,8 +195,16 @@ def solve_constrained(
                                         label="clarabel certificate")
             y, source = cert.y, f"{out.label}; certificate from Clarabel's API on the same data"
         conflicts = _conflicts(prog, y)
-        named = [(cons[p].index, s, w) for p, s, w in conflicts]
-        raise InfeasibleError(_infeasible_message(problem, conflicts, source), named)
+        subset, confirmed = _isolate(st, cons, conflicts, options)
+        keep = set(subset)
+        top = {p: max(w for q, _, w in conflicts if q == p) for p in keep}
+        # steps of the named constraints that carry a share of their weight
+        named_steps = [(p, s_, w) for p, s_, w in conflicts
+                       if p in keep and w >= CERTIFICATE_RTOL * top[p]]
+        if confirmed:
+            source += "; the named constraints alone are infeasible (checked)"
+        named = [(cons[p].index, s_, w) for p, s_, w in named_steps]
+        raise InfeasibleError(_infeasible_message(problem, named_steps, source), named)
     if out.status != "optimal" or out.v is None:
         raise SolverError(f"{out.label}: the constrained program was not solved: status "
                           f"{out.status!r} (solver status {out.solver_status!r}; attempts: "

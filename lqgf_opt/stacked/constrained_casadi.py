@@ -15,11 +15,15 @@ CasADi's AD extracts ``A``, ``b``; the row order is that of
 are read with the same blocks.  ``compare_conic`` reports how far the two
 builds' data differ.
 
-CasADi-bundled solvers and second-order cones: the pip casadi wheel's conic
-plugins that accept SOC constraints are none of the QP plugins (qpoases,
-osqp, proxqp, piqp, qrqp, highs, ipqp take linear constraints only);
-``superscs`` takes cones but is refused by this package (it reported success
-on wrong answers).  Clarabel therefore solves the CasADi-built data through
+CasADi-bundled solvers and second-order cones (casadi 3.8.2 pip wheel, tried
+on min |x - (2, 2)|^2 s.t. ||x|| <= 1, the cone passed as CasADi's psd
+constraint ``soc(x, 1)``): ``superscs`` returns the right point (0.7071,
+0.7071) to its default 1e-6, but is refused by this package (it has reported
+success on wrong answers, see :mod:`.casadi_backend`); ``osqp`` accepts the
+cone, *ignores* it and reports success at (2, 2), a wrong answer; piqp,
+proxqp, qpoases, qrqp, highs, ipqp, hpipm, daqp, clp, cbc and fatrop refuse
+cones ("psd_support").  No CasADi plugin with cone support is built into the
+wheel's Clarabel.  Clarabel therefore solves the CasADi-built data through
 its own API.
 """
 
@@ -33,7 +37,7 @@ import scipy.sparse as sp
 
 from ..model.constraints import ChanceConstraint
 from .casadi_backend import _casadi, _to_scipy, build_casadi
-from .conic import ConicOutcome, ConicProgram, solve_conic_clarabel
+from .constrained_program import ConicOutcome, ConicProgram, solve_conic_clarabel
 from .constraints import _direction, _slab_index, chance_kappa, mean_layout
 from .structure import StackedStructure, psd_factor
 
@@ -127,11 +131,11 @@ def build_conic_casadi(st: StackedStructure, constraints: Sequence, like: ConicP
     bm = -np.asarray(em, dtype=float).ravel()
     Ac = -_to_scipy(Jc)
     bc = np.asarray(ec, dtype=float).ravel()
-    Aeq = sp.hstack([qp.A, sp.csc_matrix((qp.A.shape[0], nv - lay.nz))])
+    Aeq = sp.hstack([qp.A, sp.csc_matrix((qp.A.shape[0], nv - lay.nz))])  # qp: ConicData of the responses
     A = sp.vstack([Aeq, Am, Ac], format="csc")
     b = np.concatenate([qp.b, bm, bc])
     Pm = sp.block_diag([*s.Q, *s.R])
-    P = sp.block_diag([qp.Hess, 2.0 * Pm, sp.csc_matrix((n_aux, n_aux))], format="csc")
+    P = sp.block_diag([qp.P, 2.0 * Pm, sp.csc_matrix((n_aux, n_aux))], format="csc")
     return P, A, b, time.perf_counter() - t0
 
 
@@ -148,9 +152,9 @@ def compare_conic(like: ConicProgram, P, A, b) -> dict:
 
 
 def solve_conic_casadi(st: StackedStructure, constraints: Sequence, like: ConicProgram, *,
-                       options: dict | None = None) -> tuple[ConicOutcome, dict]:
+                       options: dict | None = None, progress=None) -> tuple[ConicOutcome, dict]:
     """Build in CasADi, solve with Clarabel's API; also return :func:`compare_conic`."""
     P, A, b, build_s = build_conic_casadi(st, constraints, like)
     out = solve_conic_clarabel(P, A, b, like.cones, options=options, label="casadi/clarabel",
-                               extra="casadi", build_s=build_s)
+                               extra="casadi", build_s=build_s, progress=progress)
     return out, compare_conic(like, P, A, b)

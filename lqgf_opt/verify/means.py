@@ -39,7 +39,7 @@ def solve_mean_program(problem: Problem, extra_rows=None):
     ubar : ndarray, shape (T, m)
     status : str
     """
-    from ..stacked.conic import solve_conic_clarabel
+    from ..stacked.constrained_program import solve_conic_clarabel
     from ..stacked.constraints import mean_equality, mean_weight
 
     from ..stacked import build_structure
