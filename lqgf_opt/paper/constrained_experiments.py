@@ -64,7 +64,8 @@ def point_job(kind: str, cs: ConstrainedSettings, params: dict) -> dict:
         gamma = params.get("gamma", cs.gamma)
         common = dict(gamma=gamma, H=params.get("H"), truncate=params.get("truncate"))
         free = robot_problem(cs, **common)
-        J_star = float(solve(free).cost.total)
+        free_sol = solve(free)
+        J_star = float(free_sol.cost.total)
         out["J_star"] = J_star
         if kind in ("chance", "energy"):
             from lqgf_opt.constrained.solve import solve_constrained
@@ -91,15 +92,14 @@ def point_job(kind: str, cs: ConstrainedSettings, params: dict) -> dict:
                              "cost_mean": res.cost_mean, "cost_halfwidth": res.cost_halfwidth}
         elif kind == "unconstrained":
             prob = robot_problem(cs, constraints=box_spec(cs, params["eps"]), **common)
-            ctrl = solve(free).controller()
-            rep = exact_constraint_values(ctrl, prob, name="optimal")
+            rep = exact_constraint_values(free_sol.controller(), prob, name="optimal")
             out.update(cost=float(rep.cost), sides=_chance_summary(rep.values),
-                       energy=_energy_of(solve(free).controller(), free))
+                       energy=_energy_of(free_sol.controller(), free))
         elif kind == "saturated":
             from lqgf_opt.simulation.policies.saturated import SaturatedController
 
             prob = robot_problem(cs, constraints=box_spec(cs, params["eps"]), **common)
-            pol = SaturatedController(solve(free), -cs.bound, cs.bound)
+            pol = SaturatedController(free_sol, -cs.bound, cs.bound)
             res = simulate_constraints(pol, prob, int(params["mc"]), seed=int(params["seed"]),
                                        name="saturated")
             out["mc"] = {"samples": res.samples, "seed": res.seed,
