@@ -369,12 +369,19 @@ def forecast_value(res: dict, cs: ConstrainedSettings) -> dict:
         V = [a - b for a, b in zip(t["J_c"][g0], t["J_c"][g])]
         Vs = t["J_star"][g0] - t["J_star"][g]
         d = np.diff(V)
+        r = np.asarray(V) / Vs
+        ends = (f"{r[-1]:.3g} of its value without constraints at eps = {cs.eps_grid[-1]:g}, "
+                f"{r[0]:.3g} at eps = {cs.eps_grid[0]:g}")
         if np.all(d > 0):
-            trend = "shrinks as the constraints tighten (smaller eps) at every step of the grid"
+            trend = f"shrinks as the constraints tighten, at every step of the eps grid ({ends})"
         elif np.all(d < 0):
-            trend = "grows as the constraints tighten (smaller eps) at every step of the grid"
+            trend = f"grows as the constraints tighten, at every step of the eps grid ({ends})"
         else:
-            trend = "is not monotone in eps on the grid"
+            overall = "shrinks" if V[0] < V[-1] else "grows"
+            ups = [f"{cs.eps_grid[i]:g} -> {cs.eps_grid[i + 1]:g}" for i in np.flatnonzero(d < 0)]
+            trend = (f"{overall} overall as the constraints tighten ({ends}) but not at every step: "
+                     f"it falls with more risk between eps = {', '.join(ups)} (share between "
+                     f"{r.min():.3g} and {r.max():.3g} on the grid)")
         out[f"{g:g}"] = {"V(eps)": V, "V unconstrained": Vs, "V(eps)/V unconstrained": [v / Vs for v in V],
                          "trend": trend}
     return out
@@ -393,12 +400,7 @@ def findings(res: dict, cs: ConstrainedSettings) -> list[dict]:
 
     def value():
         fv = forecast_value(res, cs)
-        parts = []
-        for g, d in fv.items():
-            r = d["V(eps)/V unconstrained"]
-            parts.append(f"for gamma = {g} the forecast's value J_c(0) - J_c({g}) {d['trend']}: from "
-                         f"{r[-1]:.3g} of its unconstrained value at eps = {cs.eps_grid[-1]:g} to "
-                         f"{r[0]:.3g} at eps = {cs.eps_grid[0]:g}")
+        parts = [f"for gamma = {g} the forecast's value J_c(0) - J_c({g}) {d['trend']}" for g, d in fv.items()]
         return "Measured: " + "; ".join(parts) + ".", fv
 
     def saturated():

@@ -19,6 +19,7 @@ __all__ = ["constrained_figures", "FIGURES"]
 
 def _calibration(res: dict, cs: ConstrainedSettings, out: Path) -> list[Path]:
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
     rows = calibration_rows(res, cs)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10.0, 3.9))
     pts = []
@@ -58,6 +59,7 @@ def _calibration(res: dict, cs: ConstrainedSettings, out: Path) -> list[Path]:
     ax2.errorbar(steps, fr, yerr=[fr - lo, hi - fr], fmt="x", color="C3", capsize=2, ms=5,
                  label="Monte Carlo frequency, 95% interval")
     ax2.set_xlabel(r"time step $t$")
+    ax2.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax2.set_ylabel(f"P({r['sides'][i]['side']} beyond its bound)")
     ax2.set_title(rf"(b) every step at $\varepsilon={r['eps']:g}$ ({r['sides'][i]['side']} side)")
     ax2.legend(frameon=False)
@@ -171,6 +173,7 @@ def _energy(res: dict, cs: ConstrainedSettings, out: Path) -> list[Path]:
 
 def _baselines(res: dict, cs: ConstrainedSettings, out: Path) -> list[Path]:
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
     b = baseline_table(res, cs)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10.0, 3.9), gridspec_kw={"width_ratios": [1.3, 1]})
     pu = np.asarray(b["unconstrained law"]["per step (worst side)"])
@@ -181,6 +184,7 @@ def _baselines(res: dict, cs: ConstrainedSettings, out: Path) -> list[Path]:
     ax1.semilogy(steps, np.maximum(pc, floor), "o-", ms=3.5, lw=1.2, color="C3", label="constrained optimum")
     ax1.axhline(b["eps"], color="0.5", ls="--", lw=1.0, label=rf"allowed risk $\varepsilon={b['eps']:g}$")
     ax1.set_xlabel(r"time step $t$")
+    ax1.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax1.set_ylabel("exact violation probability\n(worst side of the input box)")
     ax1.set_title("(a) who violates the input box (values below 1e-12 drawn at 1e-12)")
     ax1.legend(frameon=False)
