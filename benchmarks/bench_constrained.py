@@ -156,7 +156,7 @@ def run_case(args: list[str]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--horizons", type=int, nargs="+", default=[25, 50, 100])
+    ap.add_argument("--horizons", type=int, nargs="*", default=[25, 50, 100])
     ap.add_argument("--dense-T", type=int, default=30)
     ap.add_argument("--case", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()

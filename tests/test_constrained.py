@@ -143,7 +143,7 @@ def test_routes_agree_and_probabilities_hold(small, small_sol):
 def test_policy_realises_the_program(small, small_sol):
     loop = affine_closed_loop(small_sol.policy(), small.system, small.forecast)
     # the impulse-response closed loop and the program objective: round-off only
-    assert_allclose(loop.cost(small.system), small_sol.program_cost, rtol=1e-9)
+    assert_allclose(loop.cost(small.system), small_sol.program_cost, rtol=1e-9, atol=0)
     assert_allclose(loop.u_mean, small_sol.u_mean, rtol=0, atol=1e-9 * np.abs(small_sol.u_mean).max())
     Ca = np.einsum("taz,tbz->tab", loop.Phi_u, loop.Phi_u)
     Cb = np.einsum("taz,tbz->tab", small_sol.Phi_u, small_sol.Phi_u)
@@ -158,7 +158,8 @@ def test_exact_probability_matches_the_gaussian_formula(small, small_sol):
     sd = np.linalg.norm(c.coefficients @ loop.Phi_x[t])
     from scipy.stats import norm
 
-    assert_allclose(small_sol.exact.values[-1].probability[3], norm.sf((c.bound - mean) / sd), rtol=1e-10)
+    # the same Gaussian tail from the same closed loop: round-off only
+    assert_allclose(small_sol.exact.values[-1].probability[3], norm.sf((c.bound - mean) / sd), rtol=1e-10, atol=0)
 
 
 def test_json_output_keys(small):
@@ -209,7 +210,7 @@ def test_risk_half_is_a_constraint_on_the_mean():
     mcost, _, _, status = solve_mean_program(prob, (rows.A[:, lay.nz: lay.nv], rows.b))
     assert status == "optimal"
     # separation: zero-mean J* + the mean problem under a' ubar <= b (SOC-free, so 1e-8)
-    assert_allclose(sol.cost.total, ref.cost.total - ref.cost.mean + mcost, rtol=1e-8)
+    assert_allclose(sol.cost.total, ref.cost.total - ref.cost.mean + mcost, rtol=1e-8, atol=0)
     # the probability at risk 0.5 is exactly 1/2 where the mean constraint binds
     p = sol.exact.values[0].probability
     assert np.all(p <= 0.5 + 1e-7) and np.max(p) > 0.5 - 1e-4

@@ -59,8 +59,8 @@ def test_mean_part_is_the_deterministic_lq_optimum(seed):
     assert_allclose(sol.u_mean, u, rtol=1e-7, atol=1e-9)
     zero = solve(prob.with_system(prob.system.with_means()))
     # certainty equivalence: the means add cost.mean and nothing else
-    assert_allclose(sol.cost.total, zero.cost.total + sol.cost.mean, rtol=1e-12)
-    assert_allclose(sol.cost.classical, zero.cost.classical + sol.cost.mean, rtol=1e-12)
+    assert_allclose(sol.cost.total, zero.cost.total + sol.cost.mean, rtol=1e-12, atol=0)
+    assert_allclose(sol.cost.classical, zero.cost.classical + sol.cost.mean, rtol=1e-12, atol=0)
     assert_allclose(sol.cost.value, zero.cost.value, rtol=1e-9, atol=1e-12)
 
 
@@ -69,7 +69,7 @@ def test_online_controller_with_means_has_the_closed_form_cost():
     sol = solve(prob)
     loop = affine_closed_loop(sol.controller(), prob.system, prob.forecast)
     # exact closed loop of the controller (impulse responses): round-off of O(T) products
-    assert_allclose(loop.cost(prob.system), sol.cost.total, rtol=1e-10)
+    assert_allclose(loop.cost(prob.system), sol.cost.total, rtol=1e-10, atol=0)
     assert_allclose(loop.x_mean, sol.x_mean, rtol=1e-9, atol=1e-12)
     assert_allclose(loop.u_mean, sol.u_mean, rtol=1e-9, atol=1e-12)
 
@@ -107,9 +107,9 @@ def test_means_in_problem_files_round_trip(tmp_path):
     data["system"]["x0_mean"] = [1, 2, 0, 0]
     data["system"]["w_mean"] = [[0.1, 0, 0, 0]] * 50
     prob = parse_problem(data)
-    assert_allclose(prob.system.w_mean[3], [0.1, 0, 0, 0])
+    assert_allclose(prob.system.w_mean[3], [0.1, 0, 0, 0], rtol=0, atol=0)   # parsed, not computed
     again = parse_problem(prob.to_dict())
-    assert_allclose(again.system.x0_mean, [1, 2, 0, 0])
+    assert_allclose(again.system.x0_mean, [1, 2, 0, 0], rtol=0, atol=0)   # written and read back exactly
     assert solve(again).cost.mean > 0
 
 
