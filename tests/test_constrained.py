@@ -366,16 +366,17 @@ def test_example_file_verifies():
 
 @pytest.mark.slow
 def test_monte_carlo_frequencies_match_exact_probabilities(small, small_sol):
-    from lqgf_opt.simulation.constraint_mc import simulate_constraints, wilson_interval
+    from scipy.stats import binom
+
+    from lqgf_opt.simulation.constraint_mc import simulate_constraints
 
     n = 200_000
     mc = simulate_constraints(small_sol.policy(), small, n, seed=11)
-    exact = small_sol.exact.values
     tests = sum(len(c.steps) for c in small.constraints)
-    # Bonferroni over every (constraint, step): each interval at level 1 - 0.01 / tests
-    from scipy.stats import norm
-
-    z = norm.isf(0.005 / tests)
-    for i, v in enumerate(exact):
-        lo, hi = wilson_interval(mc.counts[i], n, z=z)
-        assert np.all((v.probability >= lo) & (v.probability <= hi)), (i, v.probability, lo, hi)
+    # exact two-sided binomial test per (constraint, step), Bonferroni over all of
+    # them at family level 0.01 (Wilson intervals are too coarse for the steps whose
+    # exact probability is ~1e-7: one violation in 2e5 already excludes it)
+    for i, v in enumerate(small_sol.exact.values):
+        k, p = mc.counts[i], v.probability
+        pval = np.minimum(1.0, 2 * np.minimum(binom.cdf(k, n, p), binom.sf(k - 1, n, p)))
+        assert np.all(pval >= 0.01 / tests), (i, k, n * p, pval)
