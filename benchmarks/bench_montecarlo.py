@@ -1,15 +1,20 @@
-"""Monte Carlo and exact-evaluation benchmark (issue 3 targets).
+"""Monte Carlo and exact-evaluation benchmark (issue 3 targets, issue 12 ratio).
 
 Targets, robot example (T=50, H=5):
   * 10^6 closed-loop trajectories of the optimal law in <= 10 s on this 2-core
-    machine (2 worker processes), peak memory <= 1.5 GB;
+    machine (``lqgf simulate``'s default ``--workers auto``), peak memory <= 1.5 GB;
   * the exact evaluator <= 50 ms per policy.
+Issue 12 asks for the ratio of that run's time to the floor set by random
+numbers: drawing the same number of normals with numpy on the same cores
+(the same worker processes, the same bit generator and buffer shapes).  The
+alternatives that would lower the floor are timed too (other bit generators,
+float32 normals); they would change the streams, see the printed verdict.
 Also reported: throughput in trajectory-steps/s, what bounds it (random
 numbers vs the rest, measured by running the same kernel with the normal
 generator replaced by a no-op), the chunk-size sweep behind the defaults and
 the generic Policy-protocol loop for comparison.
 
-Run:  python benchmarks/bench_montecarlo.py [--samples N] [--repeats R] [--workers W]
+Run:  python benchmarks/bench_montecarlo.py [--samples N] [--repeats R] [--workers W|auto]
 """
 
 from __future__ import annotations
@@ -73,12 +78,46 @@ def rng_rate(repeats: int) -> float:
     return median_time(fill, repeats) / buf.size * 1e9
 
 
+def _draw(args: tuple) -> float:
+    """Fill ``nb`` blocks' worth of normals, in the simulator's buffer shapes; return seconds."""
+    seed, first, nb, q_main, q_port, T, bitgen, dtype = args
+    buf_m = np.empty((q_main, mc.BLOCK), dtype=dtype)
+    buf_f = np.empty((q_port, mc.BLOCK), dtype=dtype)
+    t0 = time.perf_counter()
+    for j in range(first, first + nb):
+        gm = np.random.Generator(getattr(np.random, bitgen)(np.random.SeedSequence(seed, spawn_key=(j, 0))))
+        gf = np.random.Generator(getattr(np.random, bitgen)(np.random.SeedSequence(seed, spawn_key=(j, 1))))
+        for _ in range(T):
+            gm.standard_normal(out=buf_m, dtype=dtype)
+            gf.standard_normal(out=buf_f, dtype=dtype)
+    return time.perf_counter() - t0
+
+
+def rng_floor(samples: int, T: int, q_main: int, q_port: int, workers: int, bitgen: str = "SFC64",
+              dtype=np.float64) -> float:
+    """Wall time to draw a run's normals (per step q_main + q_port rows of BLOCK) on ``workers`` processes."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    nblocks = -(-samples // mc.BLOCK)
+    per = -(-nblocks // workers)
+    tasks = [(1, b0, min(per, nblocks - b0), q_main, q_port, T, bitgen, dtype) for b0 in range(0, nblocks, per)]
+    t0 = time.perf_counter()
+    if workers == 1:
+        for t in tasks:
+            _draw(t)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            list(ex.map(_draw, tasks))
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", default="auto", help="worker processes or 'auto' (the CLI default)")
     args = ap.parse_args()
+    args.workers = mc.available_cores() if args.workers == "auto" else int(args.workers)
 
     robot = load_problem(ROOT / "examples" / "robot.json")
     sol = solve(robot)
@@ -105,6 +144,23 @@ def main() -> None:
           f"sum bound {rss_self + args.workers * rss_child:.0f} MB (target <= 1500 MB)")
     print(f"  mean {r.mean:.4f} +- {r.stderr:.4f}, J* {sol.cost.total:.4f}, "
           f"z = {r.z_score(sol.cost.total):+.2f}; repeats bit-identical: {same}")
+
+    # --- the random-number floor (issue 12) ----------------------------------------------
+    plan = NoisePlan.build(sol.system, sol.forecast)
+    q_main = max(plan.qm)          # rows of v_t and tilde-w_t (x_0 adds rows at t = 0 only)
+    q_port = max(plan.qf)
+    drawn = sum(plan.qm) + sum(plan.qf)
+    floor = median_time(lambda: rng_floor(N, T, q_main, q_port, args.workers), args.repeats)
+    print(f"\nrandom-number floor: {drawn} normals per trajectory ({drawn * N:.3g} in all), "
+          f"SFC64 float64, {args.workers} processes")
+    print(f"  numpy alone          {floor:8.2f} s")
+    print(f"  simulate / floor     {wall / floor:8.2f}")
+    for bitgen, dtype in (("PCG64DXSM", np.float64), ("Philox", np.float64), ("MT19937", np.float64),
+                          ("SFC64", np.float32)):
+        tb = median_time(lambda: rng_floor(N, T, q_main, q_port, args.workers, bitgen, dtype), 1)
+        print(f"  {bitgen:<10s} {np.dtype(dtype).name:<8s} {tb:8.2f} s ({floor / tb:.2f} x the speed of SFC64 float64)")
+    print("  verdict: SFC64 float64 stays; a float32 ziggurat draws from a 2^-23-quantised normal and any "
+          "change of generator changes every stream of every seed")
 
     # --- what bounds it -----------------------------------------------------------------
     full, bare, normals = kernel_split(sol, 8, args.repeats)

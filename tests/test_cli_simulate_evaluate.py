@@ -115,3 +115,30 @@ def test_evaluate_errors(capsys):
     assert main(["evaluate", ROBOT, "--policy", "nope"]) == 2
     err = capsys.readouterr().err
     assert "unknown policy name 'nope'" in err and "Traceback" not in err
+
+
+def test_simulate_workers_auto_is_the_default_and_changes_no_bit(capsys):
+    from lqgf_opt.simulation.montecarlo import available_cores
+
+    # 4 blocks, chunk 1 block: enough chunks for every worker count tried
+    base = ["simulate", ROBOT, "--samples", "2000", "--seed", "9", "--chunk", "512", "--json"]
+    default = run_json(capsys, *base)
+    auto = run_json(capsys, *base, "--workers", "auto")
+    one = run_json(capsys, *base, "--workers", "1")
+    assert default["workers"] == auto["workers"] == min(available_cores(), 4)
+    assert one["workers"] == 1
+    for key in ("mean", "stderr", "ci95", "std", "per_step", "per_step_stderr"):
+        assert default[key] == one[key] == auto[key], key
+
+
+def test_simulate_workers_must_be_a_count_or_auto(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", SCALAR, "--workers", "many"])
+    assert exc.value.code == 2
+    assert "expected a positive integer or 'auto', found 'many'" in capsys.readouterr().err
+
+
+def test_evaluate_no_progress_flag(capsys):
+    out = run_json(capsys, "evaluate", SCALAR, "--no-progress", "--json")
+    assert "optimal" in out
+    assert capsys.readouterr().err == ""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 from ..simulation.evaluation import exact_cost
@@ -26,7 +27,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed >= 0 (default 0)")
     p.add_argument("--policy", default="optimal", metavar="NAME",
                    help="one of " + ", ".join(BUILTIN_POLICIES) + " (default optimal)")
-    p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes (default 1)")
+    p.add_argument("--workers", type=_workers, default="auto", metavar="W",
+                   help="worker processes, or 'auto' for the available cores (default auto); "
+                        "the result is the same for every W")
     p.add_argument("--chunk", type=int, default=None, metavar="C",
                    help="trajectories per chunk (rounded up to blocks of 512; default automatic)")
     p.add_argument("--record", type=int, default=0, metavar="R",
@@ -38,6 +41,15 @@ def register(sub) -> None:
                    help="print one JSON object: policy, samples, seed, mean, stderr, ci95, per_step, ...")
     stationary.add_simulate_arguments(p)
     p.set_defaults(func=run)
+
+
+def _workers(text: str) -> "int | str":
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', found {text!r}") from None
 
 
 def run(args) -> int:

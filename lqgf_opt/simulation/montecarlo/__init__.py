@@ -40,9 +40,9 @@ round-off (tested).  The speed is bound by normal random-number generation
 (about 3/4 of the time; see benchmarks/bench_montecarlo.py).
 """
 
-from .driver import CHUNK_BYTES, MAX_CHUNK_BLOCKS, PROGRESS_MIN_STEPS, simulate
+from .driver import CHUNK_BYTES, MAX_CHUNK_BLOCKS, PROGRESS_MIN_STEPS, available_cores, simulate
 from .noise import BLOCK, psd_factors
 from .result import MonteCarloResult, Trajectories
 
 __all__ = ["BLOCK", "CHUNK_BYTES", "MAX_CHUNK_BLOCKS", "PROGRESS_MIN_STEPS", "MonteCarloResult",
-           "Trajectories", "simulate", "psd_factors"]
+           "Trajectories", "simulate", "available_cores", "psd_factors"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import TYPE_CHECKING, Any
@@ -22,7 +23,7 @@ if TYPE_CHECKING:
     from ...closed_form.solution import Solution
     from ...model.problem import Problem
 
-__all__ = ["simulate", "CHUNK_BYTES", "MAX_CHUNK_BLOCKS", "PROGRESS_MIN_STEPS"]
+__all__ = ["simulate", "available_cores", "CHUNK_BYTES", "MAX_CHUNK_BLOCKS", "PROGRESS_MIN_STEPS"]
 
 #: Default memory budget of one chunk's arrays, in bytes (approximate).
 CHUNK_BYTES = 8 * 2**20
@@ -60,6 +61,25 @@ def _source(source: Any) -> tuple[LQGSystem, Forecast, "Solution | None"]:
     )
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` where unknown).
+
+    Returns
+    -------
+    int
+        At least 1.
+
+    Examples
+    --------
+    >>> available_cores() >= 1
+    True
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity API on this platform (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
 def _chunk_blocks(plan: NoisePlan, depth_truth: int, depth_view: int, nblocks: int, workers: int) -> int:
     """Default blocks per chunk: what fits :data:`CHUNK_BYTES`, at most :data:`MAX_CHUNK_BLOCKS`,
     and small enough to give every worker several chunks."""
@@ -79,7 +99,7 @@ def simulate(
     samples: int,
     seed: int | None = None,
     chunk: int | None = None,
-    workers: int = 1,
+    workers: "int | str" = 1,
     record: int = 0,
     progress: bool | None = None,
     fast: bool = True,
@@ -102,9 +122,11 @@ def simulate(
         Trajectories simulated together, rounded up to whole blocks of
         :data:`BLOCK`; default: as many blocks as fit :data:`CHUNK_BYTES`.
         Does not change the result.
-    workers : int, default 1
-        Worker processes.  Does not change the result.  The result's
-        ``workers`` is the number actually used (at most the number of chunks).
+    workers : int or "auto", default 1
+        Worker processes; ``"auto"`` is :func:`available_cores` (the
+        default of ``lqgf simulate``).  Does not change the result.  The
+        result's ``workers`` is the number actually used (at most the number
+        of chunks).
     record : int, default 0
         Record states, inputs and estimates of the first ``record`` samples.
     progress : bool, optional
@@ -152,7 +174,7 @@ def simulate(
     True
     """
     samples = _check_count(samples, "samples", 1)
-    workers = _check_count(workers, "workers", 1)
+    workers = available_cores() if workers == "auto" else _check_count(workers, "workers", 1)
     record = _check_count(record, "record", 0)
     if record > samples:
         raise ValidationError(f"record: cannot exceed samples={samples}, found {record}")
