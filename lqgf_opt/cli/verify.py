@@ -67,6 +67,10 @@ def run(args) -> int:
     routes = crosscheck.select_routes(backends, solvers if solvers is not None else
                                       (None if args.qp_solver is None else ("clarabel", args.qp_solver)))
     problem = read_problem(args.file)
+    if problem.stationary:
+        from .stationary import refuse_verify
+
+        return refuse_verify(problem)
     report = crosscheck.verify(problem, [b for b in dict.fromkeys(b for b, _ in routes)],
                                solvers=list(dict.fromkeys(s for _, s in routes)),
                                tolerances=tolerances, progress=args.progress)
