@@ -25,7 +25,7 @@ from ..exceptions import ValidationError, missing_dependency
 from ..model.statespace import from_statespace
 
 __all__ = ["from_statespace", "controller_matrices", "controller_statespace", "plant_statespace",
-           "closed_loop_statespace"]
+           "closed_loop_statespace", "loop_noise", "loop_cost"]
 
 
 def _control():
@@ -199,3 +199,39 @@ def closed_loop_statespace(solution: Any, policy: str = "optimal", *, dt: Any = 
     outlist = [f"plant.{x}" for x in _names("x", s.n)] + [f"lqgf.{u}" for u in _names("u", s.m)]
     return ct.interconnect([plant, ctrl], connections=conns, inplist=inplist, outlist=outlist,
                            inputs=ext, outputs=_names("x", s.n) + _names("u", s.m), name="closed_loop")
+
+
+def loop_noise(solution: Any, steps: int, rng: np.random.Generator) -> np.ndarray:
+    """Noise for :func:`closed_loop_statespace`, shape (inputs, steps): wt, v, r<l> with the model's covariances.
+
+    Parameters
+    ----------
+    solution : StationarySolution
+    steps : int
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    ndarray, shape (n + k + K n, steps)
+        Ready for ``control.forced_response(loop, T=np.arange(steps), U=...)``.
+    """
+    from ..simulation.montecarlo.noise import psd_factors
+
+    _check_solution(solution)
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValidationError(f"steps: must be a positive integer, found {steps!r}")
+    s, fc = solution.system, solution.forecast
+    parts = psd_factors(fc.unforecast[None]) + psd_factors(s.V[None])
+    parts += psd_factors(fc.cov) if fc.K else []
+    rows = [F @ rng.standard_normal((F.shape[1], int(steps))) for F in parts]
+    return np.concatenate(rows, axis=0)
+
+
+def loop_cost(solution: Any, response: Any, burn_in: int = 0) -> float:
+    """Time average of x' Q x + u' R u over a ``forced_response`` of the closed loop, after ``burn_in`` steps."""
+    s = solution.system
+    out = np.asarray(response.outputs)
+    x, u = out[: s.n, burn_in:], out[s.n: s.n + s.m, burn_in:]
+    if x.shape[1] == 0:
+        raise ValidationError(f"burn_in: {burn_in} leaves no step of the response")
+    return float(np.mean(np.einsum("it,ij,jt->t", x, s.Q, x) + np.einsum("it,ij,jt->t", u, s.R, u)))
