@@ -10,13 +10,12 @@ from numpy.testing import assert_allclose
 
 from conftest import EXAMPLES, random_psd
 from lqgf_opt import Forecast, LQGSystem, ValidationError, load_problem, solve
-from lqgf_opt.simulation.montecarlo.noise import psd_factors as psd_factor
 from lqgf_opt.simulation.stationary import exact_per_step, simulate_stationary
 
 control = pytest.importorskip("control")
 
 from lqgf_opt.interop.control import (  # noqa: E402
-    closed_loop_statespace, controller_statespace, plant_statespace,
+    closed_loop_statespace, controller_statespace, loop_cost, loop_noise, plant_statespace,
 )
 
 
@@ -109,9 +108,7 @@ def test_controller_statespace_matches_online_controller(robot):
 
 
 def _noise(sol, N, rng):
-    s, fc = sol.system, sol.forecast
-    parts = [psd_factor(fc.unforecast[None])[0], psd_factor(s.V[None])[0]] + psd_factor(fc.cov)
-    return np.concatenate([rng.standard_normal((N, F.shape[1])) @ F.T for F in parts], axis=1)
+    return loop_noise(sol, N, rng).T
 
 
 def _batch_stats(c, batches):
@@ -131,6 +128,8 @@ def test_python_control_closed_loop_cost_matches_monte_carlo(robot):
     x, u = resp.outputs[:n].T[burn:], resp.outputs[n:].T[burn:]
     c = np.einsum("ti,ij,tj->t", x, s.Q, x) + np.einsum("ti,ij,tj->t", u, s.R, u)
     pc_mean, pc_se = _batch_stats(c, batches)
+    # loop_cost is the same time average (all 30000 steps divide into the batches)
+    assert loop_cost(robot, resp, burn_in=burn) == pytest.approx(pc_mean, rel=1e-12)
     mc = simulate_stationary(robot, steps=2000, replicas=16, batches=10, seed=3)
     exact = exact_per_step(robot).per_step
     assert_allclose(exact, robot.cost.per_step, rtol=1e-12)  # Lyapunov vs DARE formulas: round-off
