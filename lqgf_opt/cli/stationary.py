@@ -146,5 +146,5 @@ def refuse_verify(problem) -> int:
         "lqgf verify: the stacked program is a finite-horizon program and this problem is "
         "stationary (\"horizon\": \"infinite\"); verify a finite horizon of it (set \"horizon\" to "
         "e.g. 50: its per-step average in the middle converges to the stationary cost, see "
-        "docs/theory.md §10), or check the stationary solution with `lqgf evaluate` (Lyapunov) and "
+        "docs/theory.md §12), or check the stationary solution with `lqgf evaluate` (Lyapunov) and "
         "`lqgf simulate`")

@@ -10,7 +10,7 @@ or W (classical)::
     Sigma_p = A Sigma A' + Wp,   Sigma = Sigma_p - L C Sigma_p,
     L = Sigma_p C' (C Sigma_p C' + V)^+,          A (I - L C) stable
 
-A stabilising solution exists exactly when (see ``docs/theory.md``, §10):
+A stabilising solution exists exactly when (see ``docs/theory.md``, §12):
 
 - control: (A, B) is stabilisable and no mode of A on the unit circle is
   unweighted by Q;

@@ -48,7 +48,7 @@ def solve(system: LQGSystem | StationarySystem | Problem,
         gains (see :meth:`Solution.controller`) and the cost decomposition.
         A stationary (``horizon="infinite"``) problem gives a
         :class:`~lqgf_opt.closed_form.stationary_solution.StationarySolution`
-        (no time axis, costs per step; see ``docs/theory.md`` §10).
+        (no time axis, costs per step; see ``docs/theory.md`` §12).
 
     Raises
     ------

@@ -1,7 +1,7 @@
 """The stationary (infinite-horizon) closed form: the finite-horizon solution at its fixed point.
 
 With P, Sigma the stabilising DARE solutions (:mod:`lqgf_opt.closed_form.dare`),
-Acl = A + BK, Lam = B S^{-1} B' and F = S^{-1} B' (``docs/theory.md``, §10)::
+Acl = A + BK, Lam = B S^{-1} B' and F = S^{-1} B' (``docs/theory.md``, §12)::
 
     M_j   = P Acl^j                                  (M_{i,t+1} with i - t = j)
     G_j   = F M_j'                                   u_t = K x-hat_t - sum_j G_j hat-w_{t+j|t}

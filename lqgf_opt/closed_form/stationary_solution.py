@@ -21,7 +21,7 @@ class StationaryCost:
     """Per-step average cost of the stationary problem and its decomposition.
 
     Every field is an average per step, lim (1/T) E[J_T]; the fields mirror
-    :class:`lqgf_opt.Cost` (``docs/theory.md``, §10).
+    :class:`lqgf_opt.Cost` (``docs/theory.md``, §12).
 
     Attributes
     ----------

@@ -10,7 +10,7 @@ Signal names (python-control ``StateSpace`` labels):
 - ``wt[i]``: tilde-w_t, the part of w_t never revealed; ``v[i]``: the measurement noise;
 - ``x[i]``: the plant state.
 
-The controller is the stationary optimal law (``docs/theory.md``, §10) with state
+The controller is the stationary optimal law (``docs/theory.md``, §12) with state
 [x-hat_{t|t-1}, hat-w_{t+j|t-1} for j = 0..D-2]; it has a direct feedthrough
 from y_t and from the portions revealed at t to u_t (x-hat_t uses y_t).
 """
