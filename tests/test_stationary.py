@@ -236,3 +236,25 @@ def test_verify_refuses_a_stationary_file():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "finite-horizon program" in out.stderr
+
+
+def test_unweighted_unstable_mode_is_stabilised():
+    """Departure 1 of theory.md §12.2: the stationary solver returns the stabilising solution.
+
+    Q does not see x_1 (unstable, 1.2): the finite optimum lets it grow, so the finite middle
+    average is lower than the stationary cost, which pays to keep the loop bounded.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    sysm = LQGSystem.create(np.diag([1.2, 0.5]), np.eye(2), np.eye(2), np.diag([0.0, 1.0]), np.eye(2),
+                            np.eye(2), np.eye(2), horizon=INF)
+    fc = Forecast.none(np.eye(2), horizon=INF)
+    sol = solve(sysm, fc)
+    assert sol.control_radius < 1.0
+    # the stabilising DARE solution, as LAPACK's QZ method finds it: round-off
+    assert_allclose(sol.P, solve_discrete_are(sysm.A, sysm.B, sysm.Q, sysm.R), rtol=1e-10, atol=1e-12)
+    assert sol.P[0, 0] > 0.1                     # it pays for x_1
+    T = 100
+    J = [solve(sysm.with_horizon(h), fc.finite(h)).cost.total for h in (T, 2 * T)]
+    middle = (J[1] - J[0]) / T
+    assert middle < sol.cost.per_step - 0.5      # measured: 1.2127 vs 1.7807

@@ -166,16 +166,25 @@ def _sda(A, G, H):
 
 
 def _stabilising_control(A, B, Q, R) -> tuple[np.ndarray | None, float, float]:
-    """(P, residual, radius) from doubling, with LAPACK's QZ solver as the fallback."""
+    """(P, residual, radius): doubling first, LAPACK's QZ solver when doubling does not verify.
+
+    Doubling from H_0 = Q settles at a non-stabilising solution when an
+    unstable mode is not weighted by Q (the cost does not see it); the QZ
+    method finds the stabilising one there.
+    """
     P = sda(A, B @ np.linalg.solve(R, B.T), Q)
-    if P is None:
-        try:
-            P = sla.solve_discrete_are(A, B, Q, R)
-        except (np.linalg.LinAlgError, ValueError):
-            return None, np.inf, np.inf
-        if not np.all(np.isfinite(P)):
-            return None, np.inf, np.inf
-        P = 0.5 * (P + P.T)
+    if P is not None:
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        res, rho = _control_residual(A, B, Q, R, P), _radius(A + B @ K)
+        if res <= RESIDUAL_REFINE and rho < 1.0 - UNIT_CIRCLE_TOL:
+            return P, res, rho
+    try:
+        P = sla.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return None, np.inf, np.inf
+    if not np.all(np.isfinite(P)):
+        return None, np.inf, np.inf
+    P = 0.5 * (P + P.T)
     res = _control_residual(A, B, Q, R, P)
     for _ in range(4):  # Newton (Hewer) steps: quadratic convergence from a stabilising gain
         if res <= RESIDUAL_REFINE:
