@@ -258,3 +258,20 @@ def test_unweighted_unstable_mode_is_stabilised():
     J = [solve(sysm.with_horizon(h), fc.finite(h)).cost.total for h in (T, 2 * T)]
     middle = (J[1] - J[0]) / T
     assert middle < sol.cost.per_step - 0.5      # measured: 1.2127 vs 1.7807
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_scalar_output_with_perfect_preview_gets_a_stabilising_gain(seed):
+    """V = 0, tilde-W = 0, one output, unstable A: Sigma = 0, and the gain on the exact output
+    must still stabilise A(I - LC) (the minimum-norm gain is 0 and would leave A itself)."""
+    rng = np.random.default_rng(60 + seed)
+    n = 3
+    A = rng.standard_normal((n, n)) * 0.8
+    A[0, 0] += 1.0
+    sysm = LQGSystem.create(A, rng.standard_normal((n, 1)), rng.standard_normal((1, n)), np.eye(n), 1.0,
+                            None, 0.0, horizon=INF)
+    sol = solve(sysm, Forecast.preview(random_psd(rng, n) + 0.1 * np.eye(n), horizon=INF, H=2))
+    assert sol.filter_radius < 1.0
+    assert_allclose(sol.Sigma, 0.0, atol=1e-10 * np.abs(sol.P).max())
+    # the Lyapunov route uses this gain: it must reproduce the per-step cost (round-off)
+    assert_allclose(exact_per_step(sol).per_step, sol.cost.per_step, rtol=1e-8)

@@ -285,12 +285,17 @@ def _clean(S: np.ndarray, floor: float) -> np.ndarray:
 
 
 def _gain(A, C, V, Sp, floor: float = 0.0):
-    """Update and gain; on the null space of the innovation covariance, trust the exact outputs.
+    """Update and gain; on the null space of the innovation covariance, a stabilising choice.
 
-    There the innovation is zero almost surely, so any gain gives the same
-    Sigma; the one chosen, pinv(N'C) N', puts x-hat on the exactly measured
-    manifold, which keeps A(I - LC) stable when the pseudo-inverse gain does
-    not (e.g. C = I, V = 0, tilde-W = 0).
+    Where the innovation covariance S^y = C Sigma_p C' + V is singular (exact
+    outputs), the innovation N'(y - C x-hat) is zero almost surely, so any gain
+    L + Y N' gives the same Sigma and the same cost.  When the minimum-norm
+    gain leaves A(I - LC) unstable (e.g. C = I, V = 0, tilde-W = 0), the
+    gain first trusts the exact outputs, Y N' = pinv(N'C) N' (x-hat is put on
+    the measured manifold; C = I gives L = I).  If that is not stabilising
+    either (fewer exact outputs than states), Y is chosen by output injection:
+    with Abar = A(I - LC) and Cbar = N'C, A Y = Abar Pi Cbar' (Cbar Pi Cbar' + I)^{-1}
+    from the regular DARE of (Abar, Cbar) with unit covariances.
     """
     n = A.shape[0]
     L, St = _update(Sp, C, V, floor)
@@ -301,10 +306,32 @@ def _gain(A, C, V, Sp, floor: float = 0.0):
     rho = _radius(A @ (np.eye(n) - L @ C))
     if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
         N = U[:, null]
-        Lc = L + np.linalg.pinv(N.T @ C) @ N.T
-        rc = _radius(A @ (np.eye(n) - Lc @ C))
-        if rc < rho:
-            L, rho = Lc, rc
+        # rank decisions at RANK_RTOL: a left null vector of C (z'C = 0, z'v = 0) gives a
+        # row of N'C that is zero up to round-off and must not be inverted
+        Lt = L + np.linalg.pinv(N.T @ C, rcond=RANK_RTOL) @ N.T
+        rt = _radius(A @ (np.eye(n) - Lt @ C))
+        if rt < rho:
+            L, rho = Lt, rt
+    if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
+        L = _update(Sp, C, V, floor)[0]
+        rho = _radius(A @ (np.eye(n) - L @ C))
+        N = U[:, null]
+        Cb = N.T @ C
+        Ab = A @ (np.eye(n) - L @ C)
+        Pi = sda(Ab.T, Cb.T @ Cb, np.eye(n))
+        if Pi is None:
+            try:
+                Pi = sla.solve_discrete_are(Ab.T, Cb.T, np.eye(n), np.eye(Cb.shape[0]))
+            except (np.linalg.LinAlgError, ValueError):
+                Pi = None
+        if Pi is not None and np.all(np.isfinite(Pi)):
+            # (Cbar Pi Cbar' + I) >= I: a safe solve
+            Ginj = np.linalg.solve(Cb @ Pi @ Cb.T + np.eye(Cb.shape[0]), Cb @ Pi @ Ab.T).T
+            Y = np.linalg.lstsq(A, Ginj, rcond=RANK_RTOL)[0]
+            Lc = L + Y @ N.T
+            rc = _radius(A @ (np.eye(n) - Lc @ C))
+            if rc < rho:
+                L, rho = Lc, rc
     return L, 0.5 * (St + St.T), rho
 
 
@@ -413,15 +440,27 @@ def _iterate(A, C, W, V, name, quiet, noise, s0, floor_s, floor_y) -> np.ndarray
     """
     n = A.shape[0]
     Sp = np.eye(n) * s0
+    best, best_Sp, since = np.inf, None, 0
     for _ in range(MAX_ITERATIONS):
         _, St = _update(Sp, C, V, floor_y)
         nxt = A @ _clean(St, floor_s) @ A.T + W
         nxt = 0.5 * (nxt + nxt.T)
         if not np.all(np.isfinite(nxt)):
             break
-        if np.linalg.norm(nxt - Sp) <= 1e-14 * (np.linalg.norm(nxt) + np.linalg.norm(W)) + 1e-300:
+        rel = float(np.linalg.norm(nxt - Sp) / (np.linalg.norm(nxt) + np.linalg.norm(W) + 1e-300))
+        if rel <= 1e-14:
             return nxt
+        # an ill-conditioned fixed point (strongly unstable A, few exact outputs) settles at a
+        # round-off level above 1e-14: stop once the change has not improved for 200 steps
+        if rel < best:
+            best, best_Sp, since = rel, nxt, 0
+        else:
+            since += 1
+            if since >= 200:
+                break
         Sp = nxt
+    if best_Sp is not None and best <= 1e-8:
+        return best_Sp
     if quiet:
         raise UnitCircleModeError(
             f"{name}: the filter Riccati equation has no stabilising solution: {_modes(quiet)} "
