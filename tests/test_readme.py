@@ -18,10 +18,13 @@ def readme_blocks() -> list[str]:
     return BLOCK.findall((ROOT / "README.md").read_text())
 
 
-def test_readme_python_blocks_run_in_order(monkeypatch, capsys):
+def test_readme_python_blocks_run_in_order(monkeypatch, capsys, tmp_path):
     blocks = readme_blocks()
     assert len(blocks) >= 3, "README.md lost its Python examples"
-    monkeypatch.chdir(ROOT)  # the blocks use paths relative to the repository root
+    # the blocks use paths relative to the repository root; run them in a scratch folder
+    # that sees the repository's examples, so what they write does not land in the checkout
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "__readme__"}
     for k, code in enumerate(blocks):
         exec(compile(code, f"README.md python block {k + 1}", "exec"), namespace)
