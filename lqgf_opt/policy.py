@@ -16,6 +16,7 @@ from typing import Mapping, Protocol, runtime_checkable
 import numpy as np
 
 from .exceptions import DimensionError, ForecastError, ValidationError
+from .model._validate import check_int
 
 __all__ = ["Policy", "BatchedPolicy", "LinearLoop"]
 
@@ -59,10 +60,7 @@ class BatchedPolicy:
         return self._t
 
     def _start(self, batch: int | None) -> tuple[int, ...]:
-        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, (int, np.integer))
-                                  or batch < 1):
-            raise ValidationError(f"batch: must be a positive integer or None, found {batch!r}")
-        self._batch = None if batch is None else int(batch)
+        self._batch = None if batch is None else check_int(batch, "batch", 1)
         self._t = 0
         return () if batch is None else (int(batch),)
 

@@ -167,7 +167,7 @@ def test_forecast_value_decomposition():
         assert_allclose(sum(v.value_by_depth.values()), v.value_feedforward, rtol=0, atol=REL * scale)
         assert all(d >= -REL * scale for d in v.value_by_depth.values())
         assert v.value_earlier >= -REL * scale
-        assert set(v.as_dict()) >= {"value", "value_filter", "value_feedforward", "value_by_depth"}
+        assert set(v.to_json()) >= {"value", "value_filter", "value_feedforward", "value_by_depth"}
 
 
 def test_no_forecast_all_policies_coincide():

@@ -25,7 +25,7 @@ from scipy.linalg.lapack import dposv
 from ._recursion import CHECK_EVERY, MAX_PERIOD, data_runs, period, same_as_next
 from ..exceptions import SolverError
 
-__all__ = ["FilterResult", "kalman_covariances", "INNOVATION_RTOL"]
+__all__ = ["FilterResult", "kalman_covariances", "filter_member", "covariance_recursions", "INNOVATION_RTOL"]
 
 #: Eigenvalues (Cholesky pivots) of the innovation covariance below this
 #: fraction of the scale that round-off in it can reach are treated as exact

@@ -54,7 +54,8 @@ class Cost:
     value_control: float
     value_filter: float
 
-    def as_dict(self) -> dict[str, float]:
+    def to_json(self) -> dict[str, float]:
+        """JSON-ready dict.  Results serialise with ``to_json``; problem-file objects with ``to_dict``."""
         return {k: float(v) for k, v in self.__dict__.items()}
 
 
@@ -174,7 +175,7 @@ class Solution:
         build = {
             "horizon": lambda: self.system.T,
             "dimensions": lambda: {"n": self.system.n, "m": self.system.m, "k": self.system.k},
-            "cost": self.cost.as_dict,
+            "cost": self.cost.to_json,
             "P": self.P.tolist,
             "K": self.K.tolist,
             "Sigma": self.Sigma.tolist,

@@ -7,7 +7,7 @@ import numpy as np
 from .coupling import coupling
 from ..model.forecast import Forecast
 from .kalman import FilterResult, covariance_recursions, filter_member
-from ..model.problem import Problem
+from ..model.problem import Problem, as_problem
 from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
 from ..model.system import LQGSystem
@@ -66,12 +66,9 @@ def solve(system: LQGSystem | StationarySystem | Problem,
     >>> round(float(sol.P[0, 0, 0]), 3)
     1.618
     """
-    if isinstance(system, Problem):
-        if forecast is not None:
-            raise TypeError("solve(problem) takes no separate forecast")
-        system, forecast = system.system, system.forecast
-    if forecast is None:
-        raise TypeError("solve(system, forecast): forecast is required")
+    if isinstance(system, Problem) or forecast is None:
+        problem = as_problem(system, forecast, caller="solve")
+        system, forecast = problem.system, problem.forecast
     if isinstance(system, StationarySystem) or isinstance(forecast, StationaryForecast):
         if not (isinstance(system, StationarySystem) and isinstance(forecast, StationaryForecast)):
             raise DimensionError("solve: a stationary (horizon='infinite') system needs a stationary "

@@ -22,7 +22,7 @@ from ._validate import as_matrix, as_sequence, check_covariance, check_int, chec
 from ..exceptions import DimensionError, ForecastError
 from .stationary import StationaryForecast, is_infinite
 
-__all__ = ["Forecast", "WINDOW_CONVENTIONS"]
+__all__ = ["Forecast", "WINDOW_CONVENTIONS", "ForecastModel", "FORECAST_MODELS"]
 
 #: Window conventions of the Sec. IV-B family (the paper is ambiguous, see docs/theory.md).
 #: ``"lookahead"``: tau in {max(0, t-H+1), ..., t}  (H portions; nothing known at t-H).
@@ -345,9 +345,10 @@ class Forecast:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Problem-file representation of this forecast."""
-        if self.model in ("window", "preview", "none"):
-            return {"model": self.model, **self.params}
+        """Problem-file representation of this forecast (keys from :data:`FORECAST_MODELS`)."""
+        spec = FORECAST_MODELS.get(self.model)
+        if spec is not None and spec.name != "explicit":
+            return {"model": self.model, **{k: self.params[k] for k in spec.keys if k in self.params}}
         return {
             "model": "explicit",
             "unforecast": _encode(self.unforecast),
@@ -371,6 +372,65 @@ class Forecast:
                 f"forecast: Incompatible dimensions of W matrix; expected ({n}, {n}) "
                 f"but found ({self.n}, {self.n})"
             )
+
+
+@dataclass(frozen=True)
+class ForecastModel:
+    """One forecast model of the problem files: its keys and its builder.
+
+    Attributes
+    ----------
+    name : str
+        The ``model`` value.
+    required, optional : tuple of str
+        The keys of the ``forecast`` table besides ``model``.
+    build : callable
+        ``build(table, horizon, n) -> Forecast or StationaryForecast``, with
+        ``horizon`` an int or ``"infinite"`` and ``n`` the state dimension.
+    summary : str
+        One line for the docs.
+    """
+
+    name: str
+    required: tuple[str, ...]
+    optional: tuple[str, ...]
+    build: Any
+    summary: str
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """Required then optional keys, in file order."""
+        return self.required + self.optional
+
+
+def _explicit_from_table(fd: Mapping[str, Any], horizon: Any, n: int) -> Any:
+    from ..exceptions import ProblemFileError
+
+    if not isinstance(fd["portions"], list):
+        if is_infinite(horizon):
+            raise ProblemFileError("forecast.portions: expected a list of {lag, cov} tables "
+                                   "(a stationary portion is revealed lag steps ahead)")
+        raise ProblemFileError("forecast.portions: expected a list of {t, tau, cov} tables")
+    return Forecast.explicit(fd["unforecast"], fd["portions"], horizon=horizon, n=n)
+
+
+#: The forecast models of the problem files, in the order the docs list them: the
+#: parser, :meth:`Forecast.to_dict` and the README's model table all read this.
+FORECAST_MODELS: dict[str, ForecastModel] = {m.name: m for m in (
+    ForecastModel("window", ("W", "H", "gamma", "alpha"), ("convention",),
+                  lambda fd, horizon, n: Forecast.window(
+                      fd["W"], horizon=horizon, H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
+                      convention=fd.get("convention", "lookahead")),
+                  "the paper's Sec. IV-B family"),
+    ForecastModel("preview", ("W", "H"), (),
+                  lambda fd, horizon, n: Forecast.preview(fd["W"], horizon=horizon, H=fd["H"]),
+                  "a perfect H-step preview"),
+    ForecastModel("none", ("W",), (),
+                  lambda fd, horizon, n: Forecast.none(fd["W"], horizon=horizon),
+                  "no forecast: the classical problem"),
+    ForecastModel("explicit", ("unforecast", "portions"), (), _explicit_from_table,
+                  "any set of portions ({t, tau, cov}; stationary: {lag, cov})"),
+)}
 
 
 def _encode(arr: np.ndarray) -> Any:

@@ -32,21 +32,15 @@ import numpy as np
 
 from ..exceptions import ProblemFileError, ValidationError
 from ._validate import describe
-from .forecast import Forecast
-from .stationary import INFINITE, StationaryForecast, StationarySystem, is_infinite
+from .forecast import FORECAST_MODELS, Forecast
+from .stationary import INFINITE, StationarySystem, is_infinite
 from .system import LQGSystem
 
-__all__ = ["Problem", "load_problem", "parse_problem"]
+__all__ = ["Problem", "as_problem", "load_problem", "parse_problem"]
 
 _TOP_KEYS = {"horizon", "system", "forecast", "name", "description"}
 _SYSTEM_KEYS = {"A", "B", "C", "Q", "R", "X", "V", "QT"}
 _SYSTEM_REQUIRED = _SYSTEM_KEYS - {"QT"}
-_FORECAST_KEYS = {
-    "window": ({"W", "H", "gamma", "alpha"}, {"convention"}),
-    "preview": ({"W", "H"}, set()),
-    "none": ({"W"}, set()),
-    "explicit": ({"unforecast", "portions"}, set()),
-}
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +81,48 @@ class Problem:
         return out
 
 
+def as_problem(system: "Problem | LQGSystem", forecast: "Forecast | None" = None, *,
+               caller: str = "as_problem") -> Problem:
+    """The one reading of the "a Problem, or a system and its forecast" arguments.
+
+    Parameters
+    ----------
+    system : Problem or LQGSystem
+        A whole problem (then ``forecast`` is omitted), or the system.
+    forecast : Forecast, optional
+        Required with a system.
+    caller : str
+        The function named in the error messages.
+
+    Returns
+    -------
+    Problem
+        ``system`` itself when it is a Problem.
+
+    Raises
+    ------
+    TypeError
+        A Problem with a separate forecast, or a system without one.
+    DimensionError
+        The forecast's horizon or state dimension differs from the system's.
+
+    Examples
+    --------
+    >>> from lqgf_opt import LQGSystem, Forecast
+    >>> sysm = LQGSystem.create(1, 1, 1, 1, 1, 1, 1, horizon=3)
+    >>> prob = as_problem(sysm, Forecast.none(1, horizon=3))
+    >>> as_problem(prob) is prob
+    True
+    """
+    if isinstance(system, Problem):
+        if forecast is not None:
+            raise TypeError(f"{caller}(problem) takes no separate forecast")
+        return system
+    if forecast is None:
+        raise TypeError(f"{caller}(system, forecast): forecast is required")
+    return Problem(system, forecast)
+
+
 def _check_keys(obj: Any, where: str, required: set[str], optional: set[str]) -> Mapping[str, Any]:
     if not isinstance(obj, Mapping):
         raise ProblemFileError(f"{where}: expected a table/object, found {describe(obj)}")
@@ -105,13 +141,13 @@ def _forecast_table(fd: Any) -> tuple[Mapping[str, Any], str]:
     if not isinstance(fd, Mapping):
         raise ProblemFileError(f"forecast: expected a table/object, found {describe(fd)}")
     if "model" not in fd:
-        raise ProblemFileError(f"forecast: missing required key 'model'; one of {sorted(_FORECAST_KEYS)}")
+        raise ProblemFileError(f"forecast: missing required key 'model'; one of {sorted(FORECAST_MODELS)}")
     model = fd["model"]
-    if not isinstance(model, str) or model not in _FORECAST_KEYS:
+    if not isinstance(model, str) or model not in FORECAST_MODELS:
         found = repr(model) if isinstance(model, str) else describe(model)
-        raise ProblemFileError(f"forecast.model: must be one of {sorted(_FORECAST_KEYS)}, found {found}")
-    req, opt = _FORECAST_KEYS[model]
-    _check_keys(fd, f"forecast (model {model!r})", req | {"model"}, opt)
+        raise ProblemFileError(f"forecast.model: must be one of {sorted(FORECAST_MODELS)}, found {found}")
+    spec = FORECAST_MODELS[model]
+    _check_keys(fd, f"forecast (model {model!r})", set(spec.required) | {"model"}, set(spec.optional))
     return fd, model
 
 
@@ -148,20 +184,7 @@ def parse_problem(data: Any) -> Problem:
         horizon=top["horizon"], QT=sysd.get("QT"),
     )
     fd, model = _forecast_table(top["forecast"])
-    T = system.T
-    if model == "window":
-        forecast = Forecast.window(
-            fd["W"], horizon=T, H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
-            convention=fd.get("convention", "lookahead"),
-        )
-    elif model == "preview":
-        forecast = Forecast.preview(fd["W"], horizon=T, H=fd["H"])
-    elif model == "none":
-        forecast = Forecast.none(fd["W"], horizon=T)
-    else:
-        if not isinstance(fd["portions"], list):
-            raise ProblemFileError("forecast.portions: expected a list of {t, tau, cov} tables")
-        forecast = Forecast.explicit(fd["unforecast"], fd["portions"], horizon=T, n=system.n)
+    forecast = FORECAST_MODELS[model].build(fd, system.T, system.n)
     return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
 
 
@@ -171,18 +194,7 @@ def _parse_stationary(top: Mapping[str, Any]) -> Problem:
     system = StationarySystem.create(sysd["A"], sysd["B"], sysd["C"], sysd["Q"], sysd["R"],
                                      sysd.get("X"), sysd["V"])
     fd, model = _forecast_table(top["forecast"])
-    if model == "window":
-        forecast = StationaryForecast.window(fd["W"], H=fd["H"], gamma=fd["gamma"], alpha=fd["alpha"],
-                                             convention=fd.get("convention", "lookahead"))
-    elif model == "preview":
-        forecast = StationaryForecast.preview(fd["W"], H=fd["H"])
-    elif model == "none":
-        forecast = StationaryForecast.none(fd["W"])
-    else:
-        if not isinstance(fd["portions"], list):
-            raise ProblemFileError("forecast.portions: expected a list of {lag, cov} tables "
-                                   "(a stationary portion is revealed lag steps ahead)")
-        forecast = StationaryForecast.explicit(fd["unforecast"], fd["portions"], n=system.n)
+    forecast = FORECAST_MODELS[model].build(fd, INFINITE, system.n)
     return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
 
 

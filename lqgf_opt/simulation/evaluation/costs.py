@@ -200,7 +200,7 @@ class ForecastValue:
     value_by_depth: dict
     value_earlier: float
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, Any]:
         return {
             "classical": self.classical, "filter_only": self.filter_only, "optimal": self.optimal,
             "earliest": self.earliest, "truncated": {str(h): c for h, c in self.truncated.items()},

@@ -10,7 +10,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...exceptions import ValidationError, missing_dependency
+from ...model._validate import check_int
 from ...model.forecast import Forecast
+from ...model.problem import Problem, as_problem
 from ...model.system import LQGSystem
 from ..policies import check_linear_policy, parse_policy_name, resolve_policy, reveal_schedule_of
 from .chunk import run_chunk
@@ -21,7 +23,6 @@ from .result import MonteCarloResult, combine
 
 if TYPE_CHECKING:
     from ...closed_form.solution import Solution
-    from ...model.problem import Problem
 
 __all__ = ["simulate", "available_cores", "CHUNK_BYTES", "MAX_CHUNK_BLOCKS", "PROGRESS_MIN_STEPS"]
 
@@ -36,26 +37,16 @@ MAX_CHUNK_BLOCKS = 16
 PROGRESS_MIN_STEPS = 5_000_000
 
 
-def _check_count(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValidationError(f"{name}: expected an integer, found {value!r}")
-    if value < minimum:
-        raise ValidationError(f"{name}: must be at least {minimum}, found {value}")
-    return int(value)
-
-
 def _source(source: Any) -> tuple[LQGSystem, Forecast, "Solution | None"]:
-    from ...model.problem import Problem
     from ...closed_form.solution import Solution
 
     if isinstance(source, Solution):
         return source.system, source.forecast, source
-    if isinstance(source, Problem):
-        return source.system, source.forecast, None
-    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], LQGSystem) \
-            and isinstance(source[1], Forecast):
-        source[1].check_against(source[0].T, source[0].n)
-        return source[0], source[1], None
+    pair = (isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], LQGSystem)
+            and isinstance(source[1], Forecast))
+    if pair or isinstance(source, Problem):
+        prob = as_problem(*source, caller="simulate") if pair else source
+        return prob.system, prob.forecast, None
     raise ValidationError(
         f"source: expected a Problem, a Solution or a (LQGSystem, Forecast) pair, found {type(source).__name__}"
     )
@@ -173,14 +164,14 @@ def simulate(
     >>> abs(res.z_score(exact_cost(prob, "truncated-1").total)) < 4
     True
     """
-    samples = _check_count(samples, "samples", 1)
-    workers = available_cores() if workers == "auto" else _check_count(workers, "workers", 1)
-    record = _check_count(record, "record", 0)
+    samples = check_int(samples, "samples", 1)
+    workers = available_cores() if workers == "auto" else check_int(workers, "workers", 1)
+    record = check_int(record, "record", 0)
     if record > samples:
         raise ValidationError(f"record: cannot exceed samples={samples}, found {record}")
     if seed is None:
         seed = int(np.random.SeedSequence().entropy)
-    seed = _check_count(seed, "seed", 0)
+    seed = check_int(seed, "seed", 0)
     system, forecast, solution = _source(source)
     if solution is None and isinstance(policy, str):
         from ...closed_form.solver import solve
@@ -211,7 +202,7 @@ def simulate(
         dv = int(np.max(forecast.t - schedule)) + 1 if forecast.K else 1
         cb = _chunk_blocks(plan, dt, dv, nblocks, workers)
     else:
-        cb = -(-_check_count(chunk, "chunk", 1) // BLOCK)
+        cb = -(-check_int(chunk, "chunk", 1) // BLOCK)
     tasks = [(b0, min(cb, nblocks - b0)) for b0 in range(0, nblocks, cb)]
 
     show = progress

@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from ...closed_form.controller import OnlineController
-from ...exceptions import ForecastError, ValidationError
+from ...exceptions import ForecastError
+from ...model._validate import check_int
 from ...model.forecast import Forecast
 from ...model.system import LQGSystem
 from ...policy import BatchedPolicy, LinearLoop
@@ -111,9 +112,7 @@ class TruncatedController(BatchedPolicy):
     """
 
     def __init__(self, solution: "Solution", h: int) -> None:
-        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
-            raise ValidationError(f"h: must be an integer >= 1, found {h!r}")
-        self.h = int(h)
+        self.h = check_int(h, "h", 1)
         self.name = f"truncated-{self.h}"
         fc = solution.forecast
         self.inner = OnlineController(_solve(solution.system, fc.truncated(self.h)))

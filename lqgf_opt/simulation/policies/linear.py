@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any, Iterable
 import numpy as np
 
 from ...exceptions import DimensionError, ForecastError, ValidationError
+from ...model._validate import check_int
 from ...model.forecast import Forecast
 from ...model.system import LQGSystem
 from .schedule import check_schedule
@@ -137,7 +138,7 @@ class LinearPolicy:
                 tj, ij, gj = item
             except (TypeError, ValueError):
                 raise ValidationError(f"policy.feedforward[{j}]: expected a triple (t, i, G)") from None
-            tj, ij = _index(tj, f"policy.feedforward[{j}].t"), _index(ij, f"policy.feedforward[{j}].i")
+            tj, ij = check_int(tj, f"policy.feedforward[{j}].t", 0), check_int(ij, f"policy.feedforward[{j}].i", 0)
             if not tj <= ij < T:
                 raise ValidationError(
                     f"policy.feedforward[{j}]: pair (t={tj}, i={ij}) needs t <= i < T={T}"
@@ -197,14 +198,6 @@ class LinearPolicy:
         from .controllers import LinearController
 
         return LinearController(self)
-
-
-def _index(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValidationError(f"{name}: expected an integer, found {value!r}")
-    if value < 0:
-        raise ValidationError(f"{name}: must be >= 0, found {value}")
-    return int(value)
 
 
 def check_linear_policy(policy: LinearPolicy, system: LQGSystem, forecast: Forecast) -> None:
