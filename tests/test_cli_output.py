@@ -147,18 +147,25 @@ def assert_points_aligned(lines, min_lines):
         assert len({c[j] for c in cols}) == 1, "\n".join(lines)
 
 
-@pytest.mark.parametrize("path", [ROBOT, TV, str(EXAMPLES / "scalar_R100.json")])
+STATIONARY = str(EXAMPLES / "robot_stationary.json")
+
+
+@pytest.mark.parametrize("path", [ROBOT, TV, str(EXAMPLES / "scalar_R100.json"), STATIONARY])
 def test_solve_cost_rows_aligned(capsys, path):
     assert main(["solve", path]) == 0
     lines = capsys.readouterr().out.splitlines()
-    start = lines.index("  cost (Eq. 25)") + 1
+    start = next(i for i, line in enumerate(lines) if line.startswith("  cost ")) + 1
     rows = [line for line in lines[start:start + 9] if NUMBER.search(line)]
     assert_points_aligned(rows, 9)
-    savings = [line for line in lines if line.startswith("    t=")]
-    assert_points_aligned([line.split("tau=")[1] for line in savings], 5)
+    if path == STATIONARY:  # savings per lag
+        head = lines.index("  lag   Tr((P - N_0) hat-W)")
+        assert_points_aligned(lines[head + 1:], 10)
+    else:
+        savings = [line for line in lines if line.startswith("    t=")]
+        assert_points_aligned([line.split("tau=")[1] for line in savings], 5)
 
 
-@pytest.mark.parametrize("path", [ROBOT, TV])
+@pytest.mark.parametrize("path", [ROBOT, TV, STATIONARY])
 def test_evaluate_table_aligned(capsys, path):
     assert main(["evaluate", path]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -169,13 +176,16 @@ def test_evaluate_table_aligned(capsys, path):
             break
         body.append(line.replace("(clairvoyant bound)", ""))
     assert_points_aligned(body, 3)
-    lower = [line for line in lines[head + len(body) + 1:] if NUMBER.search(line) and " - " in line]
-    assert_points_aligned(lower, 3)
+    assert "saving vs classical = (classical" in "\n".join(lines)
+    if path != STATIONARY:
+        lower = [line for line in lines[head + len(body) + 1:] if NUMBER.search(line) and " - " in line]
+        assert_points_aligned(lower, 3)
 
 
-def test_simulate_rows_aligned(capsys):
-    assert main(["simulate", ROBOT, "--samples", "600", "--seed", "2", "--no-progress"]) == 0
-    lines = capsys.readouterr().out.splitlines()[1:6]
+@pytest.mark.parametrize("path,first", [(ROBOT, 1), (STATIONARY, 3)])
+def test_simulate_rows_aligned(capsys, path, first):
+    assert main(["simulate", path, "--samples", "600", "--seed", "2", "--no-progress"]) == 0
+    lines = capsys.readouterr().out.splitlines()[first:first + 5]
     firsts = [[p[0]] for p in point_columns(lines)]
     assert len({f[0] for f in firsts}) == 1, "\n".join(lines)
 

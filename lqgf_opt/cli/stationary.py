@@ -12,6 +12,7 @@ import numpy as np
 
 from ..closed_form.solver import solve
 from ..exceptions import ValidationError
+from ._format import align_points, column_decimals, number_column, percent_column, table
 from ._common import print_json
 
 
@@ -42,10 +43,13 @@ def solve_summary(problem, sol, source: str = "") -> str:
             ("forecast part of J_lqr", c.forecast), ("classical (no forecast)", c.classical),
             ("value of forecast", c.value), ("  from feedforward", c.value_control),
             ("  from the filter", c.value_filter)]
-    for name, val in rows:
-        lines.append(f"    {name:<26s}{val:>16.8g}")
-    if c.classical > 0:
-        lines.append(f"    {'saving vs classical':<26s}{100.0 * c.value / c.classical:>15.3f}%")
+    labels = [name for name, _ in rows]
+    cells = [x.strip() for x in number_column([val for _, val in rows], digits=10)]
+    if c.classical > 0:  # the base of every "saving" in the CLI: the classical cost
+        labels.append("saving vs classical")
+        cells.append(f"{100.0 * c.value / c.classical:.3f}%")
+    for name, cell in zip(labels, align_points(cells)):
+        lines.append(f"    {name:<26s}{cell}".rstrip())
     lines.append("")
     lines.append(f"  spectral radius of A + BK {sol.control_radius:.6g}, of A(I - LC) {sol.filter_radius:.6g}")
     with np.printoptions(precision=5, suppress=True, linewidth=100):
@@ -56,8 +60,8 @@ def solve_summary(problem, sol, source: str = "") -> str:
     if fc.K:
         lines.append("")
         lines.append("  lag   Tr((P - N_0) hat-W)")
-        for lag, sv in zip(lags, sol.savings):
-            lines.append(f"    {lag:<5d} {sv:.6g}")
+        for lag, cell in zip(lags, number_column(np.asarray(sol.savings).tolist(), digits=6)):
+            lines.append(f"    {lag:<5d} {cell}")
     return "\n".join(lines)
 
 
@@ -74,13 +78,20 @@ def run_evaluate(args, problem) -> int:
     if args.json:
         print_json({name: c.per_step for name, c in costs.items()})
         return 0
-    opt = sol.cost.per_step
+    opt, base = sol.cost.per_step, sol.cost.classical
     lines = [f"lqgf evaluate: {_title(problem, args.file)}  (exact per-step cost, stationary; "
-             f"J* per step = {opt:.10g})",
-             f"  {'policy':<16s}{'per step':>18s}{'- J*':>16s}{'vs J*':>10s}"]
-    for name, c in costs.items():
-        rel = 100.0 * (c.per_step - opt) / opt if opt else float("nan")
-        lines.append(f"  {name:<16s}{c.per_step:>18.10g}{c.per_step - opt:>16.6g}{rel:>9.3f}%")
+             f"J* per step = {opt:.10g}, classical = {base:.10g})"]
+    names = list(costs)
+    vals = [costs[n].per_step for n in names]
+    nan = float("nan")
+    lines += table(
+        ["policy", "per step", "- J*", "above J*", "saving vs classical"],
+        [names, number_column(vals, 10),
+         number_column([v - opt for v in vals], 10, decimals=column_decimals(vals, 10)),
+         percent_column([100.0 * (v - opt) / opt if opt else nan for v in vals]),
+         percent_column([100.0 * (base - v) / base if base else nan for v in vals])],
+    )
+    lines.append("  above J* = (cost - J*) / J*; saving vs classical = (classical - cost) / classical")
     lines.append("  (stationary covariance of the closed loop from its discrete Lyapunov equation)")
     print("\n".join(lines))
     return 0
@@ -128,12 +139,15 @@ def run_simulate(args, problem) -> int:
              f"  {res.replicas} replicas x {res.steps} measured steps after a burn-in of {res.burn_in} steps",
              f"  standard error by batch means: {res.batches} batches of {res.batch_length} steps per "
              f"replica (lag-1 correlation of batch means {res.batch_lag1:+.3f})"]
-    rows = [("per-step cost", f"{res.mean:.8g}"), ("standard error", f"{res.stderr:.4g}"),
-            ("95% CI", f"[{res.ci95[0]:.8g}, {res.ci95[1]:.8g}]"),
-            ("exact per-step cost", f"{exact:.8g}  (mean - exact = {res.z_score(exact):+.2f} SE)"),
-            ("J* per step", f"{sol.cost.per_step:.8g}")]
+    mean, se, lo, hi, ex, opt = number_column(
+        [res.mean, res.stderr, res.ci95[0], res.ci95[1], exact, sol.cost.per_step], digits=8)
+    finite = math.isfinite(res.stderr) and res.stderr > 0
+    rows = [("per-step cost", f" {mean}"), ("standard error", f" {se}" if finite else " n/a"),
+            ("95% CI", f"[{lo}, {hi.strip()}]" if finite else " n/a"),
+            ("exact per-step cost", f" {ex}" + (f"  (mean - exact = {res.z_score(exact):+.2f} SE)" if finite else "")),
+            ("J* per step", f" {opt}")]
     for name, val in rows:
-        lines.append(f"  {name:<22s}{val}")
+        lines.append(f"  {name:<22s}{val}".rstrip())
     lines.append(f"  {res.elapsed_s:.2f} s")
     print("\n".join(lines))
     return 0
