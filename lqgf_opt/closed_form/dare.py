@@ -10,7 +10,7 @@ or W (classical)::
     Sigma_p = A Sigma A' + Wp,   Sigma = Sigma_p - L C Sigma_p,
     L = Sigma_p C' (C Sigma_p C' + V)^+,          A (I - L C) stable
 
-A stabilising solution exists exactly when (see ``docs/theory.md``, §10):
+A stabilising solution exists exactly when (see ``docs/theory.md``, §12):
 
 - control: (A, B) is stabilisable and no mode of A on the unit circle is
   unweighted by Q;
@@ -166,16 +166,25 @@ def _sda(A, G, H):
 
 
 def _stabilising_control(A, B, Q, R) -> tuple[np.ndarray | None, float, float]:
-    """(P, residual, radius) from doubling, with LAPACK's QZ solver as the fallback."""
+    """(P, residual, radius): doubling first, LAPACK's QZ solver when doubling does not verify.
+
+    Doubling from H_0 = Q settles at a non-stabilising solution when an
+    unstable mode is not weighted by Q (the cost does not see it); the QZ
+    method finds the stabilising one there.
+    """
     P = sda(A, B @ np.linalg.solve(R, B.T), Q)
-    if P is None:
-        try:
-            P = sla.solve_discrete_are(A, B, Q, R)
-        except (np.linalg.LinAlgError, ValueError):
-            return None, np.inf, np.inf
-        if not np.all(np.isfinite(P)):
-            return None, np.inf, np.inf
-        P = 0.5 * (P + P.T)
+    if P is not None:
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        res, rho = _control_residual(A, B, Q, R, P), _radius(A + B @ K)
+        if res <= RESIDUAL_REFINE and rho < 1.0 - UNIT_CIRCLE_TOL:
+            return P, res, rho
+    try:
+        P = sla.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return None, np.inf, np.inf
+    if not np.all(np.isfinite(P)):
+        return None, np.inf, np.inf
+    P = 0.5 * (P + P.T)
     res = _control_residual(A, B, Q, R, P)
     for _ in range(4):  # Newton (Hewer) steps: quadratic convergence from a stabilising gain
         if res <= RESIDUAL_REFINE:
@@ -276,12 +285,17 @@ def _clean(S: np.ndarray, floor: float) -> np.ndarray:
 
 
 def _gain(A, C, V, Sp, floor: float = 0.0):
-    """Update and gain; on the null space of the innovation covariance, trust the exact outputs.
+    """Update and gain; on the null space of the innovation covariance, a stabilising choice.
 
-    There the innovation is zero almost surely, so any gain gives the same
-    Sigma; the one chosen, pinv(N'C) N', puts x-hat on the exactly measured
-    manifold, which keeps A(I - LC) stable when the pseudo-inverse gain does
-    not (e.g. C = I, V = 0, tilde-W = 0).
+    Where the innovation covariance S^y = C Sigma_p C' + V is singular (exact
+    outputs), the innovation N'(y - C x-hat) is zero almost surely, so any gain
+    L + Y N' gives the same Sigma and the same cost.  When the minimum-norm
+    gain leaves A(I - LC) unstable (e.g. C = I, V = 0, tilde-W = 0), the
+    gain first trusts the exact outputs, Y N' = pinv(N'C) N' (x-hat is put on
+    the measured manifold; C = I gives L = I).  If that is not stabilising
+    either (fewer exact outputs than states), Y is chosen by output injection:
+    with Abar = A(I - LC) and Cbar = N'C, A Y = Abar Pi Cbar' (Cbar Pi Cbar' + I)^{-1}
+    from the regular DARE of (Abar, Cbar) with unit covariances.
     """
     n = A.shape[0]
     L, St = _update(Sp, C, V, floor)
@@ -292,10 +306,32 @@ def _gain(A, C, V, Sp, floor: float = 0.0):
     rho = _radius(A @ (np.eye(n) - L @ C))
     if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
         N = U[:, null]
-        Lc = L + np.linalg.pinv(N.T @ C) @ N.T
-        rc = _radius(A @ (np.eye(n) - Lc @ C))
-        if rc < rho:
-            L, rho = Lc, rc
+        # rank decisions at RANK_RTOL: a left null vector of C (z'C = 0, z'v = 0) gives a
+        # row of N'C that is zero up to round-off and must not be inverted
+        Lt = L + np.linalg.pinv(N.T @ C, rcond=RANK_RTOL) @ N.T
+        rt = _radius(A @ (np.eye(n) - Lt @ C))
+        if rt < rho:
+            L, rho = Lt, rt
+    if np.any(null) and rho >= 1.0 - UNIT_CIRCLE_TOL:
+        L = _update(Sp, C, V, floor)[0]
+        rho = _radius(A @ (np.eye(n) - L @ C))
+        N = U[:, null]
+        Cb = N.T @ C
+        Ab = A @ (np.eye(n) - L @ C)
+        Pi = sda(Ab.T, Cb.T @ Cb, np.eye(n))
+        if Pi is None:
+            try:
+                Pi = sla.solve_discrete_are(Ab.T, Cb.T, np.eye(n), np.eye(Cb.shape[0]))
+            except (np.linalg.LinAlgError, ValueError):
+                Pi = None
+        if Pi is not None and np.all(np.isfinite(Pi)):
+            # (Cbar Pi Cbar' + I) >= I: a safe solve
+            Ginj = np.linalg.solve(Cb @ Pi @ Cb.T + np.eye(Cb.shape[0]), Cb @ Pi @ Ab.T).T
+            Y = np.linalg.lstsq(A, Ginj, rcond=RANK_RTOL)[0]
+            Lc = L + Y @ N.T
+            rc = _radius(A @ (np.eye(n) - Lc @ C))
+            if rc < rho:
+                L, rho = Lc, rc
     return L, 0.5 * (St + St.T), rho
 
 
@@ -404,15 +440,27 @@ def _iterate(A, C, W, V, name, quiet, noise, s0, floor_s, floor_y) -> np.ndarray
     """
     n = A.shape[0]
     Sp = np.eye(n) * s0
+    best, best_Sp, since = np.inf, None, 0
     for _ in range(MAX_ITERATIONS):
         _, St = _update(Sp, C, V, floor_y)
         nxt = A @ _clean(St, floor_s) @ A.T + W
         nxt = 0.5 * (nxt + nxt.T)
         if not np.all(np.isfinite(nxt)):
             break
-        if np.linalg.norm(nxt - Sp) <= 1e-14 * (np.linalg.norm(nxt) + np.linalg.norm(W)) + 1e-300:
+        rel = float(np.linalg.norm(nxt - Sp) / (np.linalg.norm(nxt) + np.linalg.norm(W) + 1e-300))
+        if rel <= 1e-14:
             return nxt
+        # an ill-conditioned fixed point (strongly unstable A, few exact outputs) settles at a
+        # round-off level above 1e-14: stop once the change has not improved for 200 steps
+        if rel < best:
+            best, best_Sp, since = rel, nxt, 0
+        else:
+            since += 1
+            if since >= 200:
+                break
         Sp = nxt
+    if best_Sp is not None and best <= 1e-8:
+        return best_Sp
     if quiet:
         raise UnitCircleModeError(
             f"{name}: the filter Riccati equation has no stabilising solution: {_modes(quiet)} "

@@ -8,7 +8,7 @@ from .coupling import coupling
 from ..model.forecast import Forecast
 from .kalman import FilterResult, covariance_recursions, filter_member
 from .means import mean_part
-from ..model.problem import Problem
+from ..model.problem import Problem, as_problem
 from .riccati import dual_member, riccati_gains
 from .solution import Cost, Solution
 from ..model.system import LQGSystem
@@ -49,7 +49,7 @@ def solve(system: LQGSystem | StationarySystem | Problem,
         gains (see :meth:`Solution.controller`) and the cost decomposition.
         A stationary (``horizon="infinite"``) problem gives a
         :class:`~lqgf_opt.closed_form.stationary_solution.StationarySolution`
-        (no time axis, costs per step; see ``docs/theory.md`` §10).
+        (no time axis, costs per step; see ``docs/theory.md`` §12).
         A problem with ``constraints`` is solved by the stacked program
         instead (:func:`lqgf_opt.constrained.solve_constrained`): a
         :class:`~lqgf_opt.constrained.ConstrainedSolution`, whose
@@ -73,18 +73,15 @@ def solve(system: LQGSystem | StationarySystem | Problem,
     >>> round(float(sol.P[0, 0, 0]), 3)
     1.618
     """
-    if isinstance(system, Problem):
-        if forecast is not None:
-            raise TypeError("solve(problem) takes no separate forecast")
-        if system.constrained:
+    if isinstance(system, Problem) or forecast is None:
+        problem = as_problem(system, forecast, caller="solve")
+        if problem.constrained:
             # constraints: the closed form no longer applies; the stacked
             # program finds the best causal affine policy
             from ..constrained import solve_constrained
 
-            return solve_constrained(system)
-        system, forecast = system.system, system.forecast
-    if forecast is None:
-        raise TypeError("solve(system, forecast): forecast is required")
+            return solve_constrained(problem)
+        system, forecast = problem.system, problem.forecast
     if isinstance(system, StationarySystem) or isinstance(forecast, StationaryForecast):
         if not (isinstance(system, StationarySystem) and isinstance(forecast, StationaryForecast)):
             raise DimensionError("solve: a stationary (horizon='infinite') system needs a stationary "
