@@ -198,3 +198,17 @@ def test_results_load_in_one_line(tmp_path):
     assert rows[0]["exact_optimal"] == pytest.approx(rows[0]["cost_total"], rel=1e-10)
     assert rows[0]["exact_classical"] == pytest.approx(solve(robot).cost.classical, rel=1e-10) or \
         rows[0]["forecast.H"] == 1
+
+
+def test_stationary_base_file(tmp_path):
+    spec_path = write_spec(tmp_path, {"forecast.gamma": [0.0, 0.5, 1.0]}, base="robot_stationary.json",
+                           compute=["solve", "evaluate"], evaluate={"policies": ["optimal", "classical"]})
+    run_sweep(spec_path, tmp_path / "out", workers=1, progress=False)
+    rows = read_results(tmp_path / "out").to_pylist()
+    assert [r["status"] for r in rows] == ["ok", "ok", "error"]
+    assert "no stabilising solution" in rows[2]["error"]  # gamma = 1 leaves the filter no noise
+    for r in rows[:2]:
+        # the exact per-step cost of the optimal stationary policy is J* per step (both exact)
+        assert r["exact_optimal"] == pytest.approx(r["cost_total"], rel=1e-9)
+        assert r["exact_classical"] >= r["exact_optimal"]
+    assert rows[0]["exact_classical"] == pytest.approx(rows[0]["exact_optimal"], rel=1e-9)  # gamma = 0

@@ -212,21 +212,34 @@ class SweepTask:
         stage[0] = "solve"
         sol = lqgf_opt.solve(problem)
         row.update(costs_of(sol))
+        stationary = bool(getattr(problem, "stationary", False))
         if "evaluate" in self.compute:
-            from ..simulation import evaluate_policies
-
             stage[0] = "evaluate"
             names = self.options["evaluate"]["policies"]
-            costs = evaluate_policies(sol, names)
-            for name, c in zip(names, costs.values()):
-                row[f"exact_{name}"] = float(c.total)
-        if "simulate" in self.compute:
-            from ..simulation import simulate
+            if stationary:  # exact per-step costs of the infinite-horizon policies
+                from ..simulation.stationary import exact_per_step
 
+                for name in names:
+                    row[f"exact_{name}"] = float(exact_per_step(sol, name).per_step)
+            else:
+                from ..simulation import evaluate_policies
+
+                costs = evaluate_policies(sol, names)
+                for name, c in zip(names, costs.values()):
+                    row[f"exact_{name}"] = float(c.total)
+        if "simulate" in self.compute:
             stage[0] = "simulate"
             opt = self.options["simulate"]
-            res = simulate(sol, opt["policy"], samples=opt["samples"],
-                           seed=opt["seed"] if seed is None else seed, workers=1, progress=False)
+            seed_ = opt["seed"] if seed is None else seed
+            if stationary:  # samples = simulated steps, batch means (see lqgf simulate)
+                from ..simulation.stationary import simulate_stationary
+
+                res = simulate_stationary(sol, opt["policy"], steps=opt["samples"], seed=seed_, progress=False)
+            else:
+                from ..simulation import simulate
+
+                res = simulate(sol, opt["policy"], samples=opt["samples"], seed=seed_, workers=1,
+                               progress=False)
             row["mc_mean"], row["mc_stderr"] = float(res.mean), float(res.stderr)
         if "verify" in self.compute:
             from ..verify import verify
@@ -234,7 +247,7 @@ class SweepTask:
             stage[0] = "verify"
             opt = self.options["verify"]
             report = verify(problem, opt["backend"], qp_solver=opt["qp_solver"], solution=sol)
-            row.update(verify_summary(report, problem.forecast.K))
+            row.update(verify_summary(report, getattr(problem.forecast, "K", None)))
 
 
 def run_batch(task: Any, batch: Sequence[tuple[int, Any]]) -> list[dict[str, Any]]:
