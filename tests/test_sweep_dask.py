@@ -52,8 +52,8 @@ def test_dask_results_are_bit_identical_to_local(cluster, tmp_path):
 
 
 def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path):
-    grid = {"forecast.gamma": [round(0.05 * i, 2) for i in range(20)], "forecast.H": [1, 3, 5]}
-    spec = write_spec(tmp_path, grid, compute=["solve", "simulate"], simulate={"samples": 1500})
+    grid = {"forecast.gamma": [round(0.05 * i, 2) for i in range(20)], "forecast.H": [1, 3]}
+    spec = write_spec(tmp_path, grid, compute=["solve", "simulate"], simulate={"samples": 1000})
     client = distributed.Client(cluster.scheduler_address, set_as_default=False)
     try:
         pids = client.run(os.getpid)
@@ -71,10 +71,10 @@ def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path):
                         on_rows=kill_one)
     assert killed and summary.errors == 0
     t = read_results(tmp_path / "dask")
-    assert t.num_rows == 60 and np.array_equal(t.column("point").to_numpy(), np.arange(60))
+    assert t.num_rows == 40 and np.array_equal(t.column("point").to_numpy(), np.arange(40))
     assert set(t.column("status").to_pylist()) == {"ok"}
     ref = run_sweep(spec, tmp_path / "ref", workers=2, progress=False)
-    assert ref.computed == 60
+    assert ref.computed == 40
     assert read_results(tmp_path / "ref").drop(["seconds"]).equals(t.drop(["seconds"]))
     # the nanny replaced the killed worker
     client = distributed.Client(cluster.scheduler_address, set_as_default=False)

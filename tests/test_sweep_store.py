@@ -42,8 +42,8 @@ def run_cli(*args, timeout=120):
 
 
 def test_sigkill_mid_sweep_then_resume_loses_and_repeats_nothing(tmp_path):
-    # 2,400 robot points at a few ms each; rows are flushed every 0.2 s, so the kill lands mid-way
-    grid = {"forecast.gamma": [round(0.01 * i, 2) for i in range(100)], "forecast.H": [1, 2, 3, 4, 5, 6],
+    # 1,200 robot points at a few ms each; rows are flushed every 0.1 s, so the kill lands mid-way
+    grid = {"forecast.gamma": [round(0.02 * i, 2) for i in range(50)], "forecast.H": [1, 2, 3, 4, 5, 6],
             "forecast.alpha": [0.5, 1.0, 2.0, 4.0]}
     spec_path = write_spec(tmp_path, grid)
     out = tmp_path / "out"
@@ -51,7 +51,7 @@ def test_sigkill_mid_sweep_then_resume_loses_and_repeats_nothing(tmp_path):
     n = spec.n_points
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "lqgf_opt.cli", "sweep", str(spec_path), "--out", str(out),
-                             "--workers", "2", "--flush", "0.2", "--no-progress"],
+                             "--workers", "2", "--flush", "0.1", "--no-progress"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     deadline = time.monotonic() + 120

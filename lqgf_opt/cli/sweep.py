@@ -61,7 +61,8 @@ def run(args) -> int:
     else:
         print(head + "nothing left to compute")
     with open_sweep_store(spec, args.out) as store:
-        table = store.read()
+        wanted = ["status", "error"] + (["verify_passed"] if "verify" in spec.compute else [])
+        table = store.read(wanted)
     status = table.column("status").to_pylist()
     errors = [i for i, s in enumerate(status) if s != "ok"]
     failed_verify = []

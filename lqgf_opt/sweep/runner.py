@@ -458,7 +458,10 @@ def _run_dask(task, pending, describe, address: str, sink: _Sink, summary: RunSu
             if fut.status == "finished":
                 sink.add(fut.result())
             else:
-                exc = fut.exception()
+                try:
+                    exc = fut.exception()
+                except Exception as err:  # noqa: BLE001 - a cancelled future raises instead of returning
+                    exc = err
                 if type(exc).__name__ != "KilledWorker":
                     raise LqgfError(f"a Dask worker failed outside the points ({type(exc).__name__}: {exc}); "
                                     "is lqgf-opt installed on every worker?")

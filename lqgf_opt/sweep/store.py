@@ -258,9 +258,9 @@ class ResultStore:
         _fsync_dir(self.path)
         return final
 
-    def read(self):
-        """All stored rows as a pyarrow Table, sorted by point."""
-        return read_results(self.path)
+    def read(self, columns: Sequence[str] | None = None):
+        """The stored rows as a pyarrow Table, sorted by point (see :func:`read_results`)."""
+        return read_results(self.path, columns)
 
     def close(self) -> None:
         fh, self._lock_fh = getattr(self, "_lock_fh", None), None
@@ -275,13 +275,15 @@ class ResultStore:
         self.close()
 
 
-def read_results(path):
+def read_results(path, columns: Sequence[str] | None = None):
     """The results stored in a folder, as a pyarrow Table sorted by ``point``.
 
     Parameters
     ----------
     path : path
         A sweep's ``--out`` folder (a campaign's results are in ``DIR/results``).
+    columns : sequence of str, optional
+        Read only these columns (``point`` is always read).
 
     Returns
     -------
@@ -304,9 +306,17 @@ def read_results(path):
     if not mpath.is_file():
         raise ValidationError(f"{path}: no lqgf results here (no {MANIFEST})")
     manifest = json.loads(mpath.read_text())
-    schema = arrow_schema([tuple(c) for c in manifest["columns"]])
+    cols = [tuple(c) for c in manifest["columns"]]
+    if columns is not None:
+        known = {name for name, _ in cols}
+        unknown = [c for c in columns if c not in known]
+        if unknown:
+            raise ValidationError(f"{path}: no column(s) {unknown}; the columns are {sorted(known)}")
+        want = {"point", *columns}
+        cols = [c for c in cols if c[0] in want]
+    schema = arrow_schema(cols)
     parts = sorted(p for p in path.iterdir() if _PART.match(p.name))
     if not parts:
         return schema.empty_table()
-    table = pa.concat_tables([pq.read_table(p, schema=schema) for p in parts])
+    table = pa.concat_tables([pq.read_table(p, schema=schema, columns=schema.names) for p in parts])
     return table.sort_by("point")
