@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lqgf_opt import load_problem, parse_problem, solve
+from lqgf_opt import parse_problem, solve
 from lqgf_opt.sweep import read_results, run_sweep
 from lqgf_opt.sweep.campaign import run_campaign
 from lqgf_opt.sweep.runner import default_workers
@@ -58,18 +58,31 @@ def cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def per_point_costs(robot) -> dict[str, float]:
-    """What one point costs in the worker, piece by piece (medians, seconds; fresh objects each time)."""
+def median_cpu(fn, repeats: int) -> float:
+    """Median CPU seconds of ``fn()``: on a loaded machine the wall clock of a
+    millisecond call mostly measures the wait for a core."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
+
+
+def per_point_costs() -> dict[str, tuple[float, float]]:
+    """What one point costs in the worker, piece by piece: (wall, CPU) medians in seconds."""
     base = json.loads((ROOT / "examples" / "robot.json").read_text())
     over = [("forecast.gamma", 0.3), ("forecast.alpha", 2.0), ("forecast.H", 5)]
     data = apply_overrides(base, over)
-    prob = parse_problem(data)
-    return {
-        "overrides": median_time(lambda: apply_overrides(base, over), 200),
-        "hash": median_time(lambda: problem_hash(data), 200),
-        "parse": median_time(lambda: parse_problem(data), 200),
-        "solve": median_time(lambda: solve(parse_problem(data)), 200) - median_time(lambda: parse_problem(data), 200),
+    pieces = {
+        "overrides": lambda: apply_overrides(base, over),
+        "hash": lambda: problem_hash(data),
+        "parse": lambda: parse_problem(data),
+        "solve": lambda: solve(parse_problem(data)),   # a fresh problem, as in a sweep (minus parse below)
     }
+    out = {k: (median_time(f, 200), median_cpu(f, 200)) for k, f in pieces.items()}
+    out["solve"] = (out["solve"][0] - out["parse"][0], out["solve"][1] - out["parse"][1])
+    return out
 
 
 def store_overhead(tmp: Path, rows: list[dict], columns, chunk: int) -> tuple[float, int]:
@@ -94,14 +107,14 @@ def main() -> None:
 
     print(f"bench_sweep: {platform.python_version()}, {default_workers()} CPUs, {platform.machine()}; "
           "NOTE: timings on a shared machine (other jobs running), so they are noisy upper bounds")
-    robot = load_problem(ROOT / "examples" / "robot.json")
-    pieces = per_point_costs(robot)
+    pieces = per_point_costs()
     print("\nper-point work inside a worker (medians of 200 runs, ms):")
-    for k, v in pieces.items():
-        print(f"  {k:<10s}{1e3 * v:8.3f}")
-    total_piece = sum(pieces.values())
-    print(f"  {'sum':<10s}{1e3 * total_piece:8.3f}  -> {default_workers() / total_piece:,.0f} points/s "
-          f"ideal on {default_workers()} processes")
+    print(f"  {'':<10s}{'wall':>8s}{'CPU':>8s}")
+    for k, (w, c) in pieces.items():
+        print(f"  {k:<10s}{1e3 * w:8.3f}{1e3 * c:8.3f}")
+    total_cpu = sum(c for _, c in pieces.values())
+    print(f"  {'sum':<10s}{1e3 * sum(w for w, _ in pieces.values()):8.3f}{1e3 * total_cpu:8.3f}  -> "
+          f"{default_workers() / total_cpu:,.0f} points/s on {default_workers()} idle cores")
 
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
