@@ -179,9 +179,12 @@ def main() -> None:
                   f"median {sm['run']['seconds_per_instance_median']:.2f} s per instance in a worker")
             print(f"  {sm['passed']} passed, {sm['failed']} failed; worst cost {sm['worst']['verify_cost']['value']}, "
                   f"law {sm['worst']['verify_law']['value']}, N0 {sm['worst']['verify_n0']['value']}")
-    print("\nwhat bounds the speed: the robot points are a few ms of parse + solve each, so the local "
-          "sweep runs near the processes' parallel limit; the store costs tens of microseconds per point "
-          "(one Parquet file per flush, every 2 s); Dask adds a scheduler round trip per batch.")
+    print(f"\nwhat bounds the speed: CPU per point is parse + solve ({1e3 * total_cpu:.1f} ms here, "
+          f"{1e3 * cpu / n:.1f} ms per point over the whole run including the client), and the workers "
+          f"ran at {secs.sum() / (s.workers * s.seconds):.0%} parallel efficiency; the store cost "
+          f"{1e6 * s.write_seconds / n:.0f} us per point in the run ({s.files} flushes; fsync on a shared disk) "
+          "and about 10-30 us per point alone at >= 1000 rows per file. On a loaded machine the wall "
+          "clock is set by the share of the cores the workers get, not by the sweep.")
 
 
 if __name__ == "__main__":
