@@ -154,7 +154,7 @@ def main() -> None:
             dspec = robot_spec(tmp / "..", args.dask_points) if args.dask_points != args.points else spec
             t0 = time.perf_counter()
             cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                               host="127.0.0.1", dashboard_address=None, silence_logs=40)
+                                               host="127.0.0.1", dashboard_address=":0", silence_logs=40)
             start = time.perf_counter() - t0
             try:
                 t0 = time.perf_counter()

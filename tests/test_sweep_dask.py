@@ -21,7 +21,7 @@ from conftest import EXAMPLES  # noqa: E402
 @pytest.fixture(scope="module")
 def cluster():
     cl = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None, silence_logs=40, death_timeout=30)
+                                  dashboard_address=":0", silence_logs=40, death_timeout=30)
     try:
         yield cl
     finally:
