@@ -30,8 +30,17 @@ def random_system(
     time_varying: bool = False,
     V_zero: bool = False,
     Q_rank: int | None = None,
+    V_rank: int | None = None,
+    zero_direction: np.ndarray | None = None,
 ) -> LQGSystem:
-    """A random system; time-varying ones get fresh matrices at every step."""
+    """A random system; time-varying ones get fresh matrices at every step.
+
+    ``V_rank``: rank-deficient, nonzero V_t (partially noiseless outputs).
+    ``zero_direction``: a unit vector d with zero variance forever: X d = 0,
+    d' A_t = lambda_t d', and the first output measures d' x without noise
+    (use with ``random_forecast(..., null_direction=d)``).  Together they
+    reach the filter's singular-innovation branch with V_t != 0.
+    """
     steps = T if time_varying else 1
 
     def seq(make, count):
@@ -46,6 +55,31 @@ def random_system(
     V = (np.zeros((k, k)) if V_zero else
          seq(lambda: random_psd(rng, k) + 0.05 * np.eye(k), steps + (1 if time_varying else 0)))
     X = random_psd(rng, n)
+    if V_rank is not None:
+        V = seq(lambda: random_psd(rng, k, V_rank), steps + (1 if time_varying else 0))
+    if zero_direction is not None:
+        d = np.asarray(zero_direction, float) / np.linalg.norm(zero_direction)
+        Pd = np.eye(n) - np.outer(d, d)
+
+        def keep_d(M):   # d' M = lam d': the variance along d stays zero
+            return M + np.outer(d, rng.uniform(0.5, 1.0) * d - d @ M)
+
+        A = [keep_d(a) for a in A] if time_varying else keep_d(A)
+
+        def first_row_d(Cm):
+            Cm = np.array(Cm)
+            Cm[0] = d
+            return Cm
+
+        def noiseless_first(Vm):
+            Vm = np.array(Vm)
+            Vm[0, :] = 0.0
+            Vm[:, 0] = 0.0
+            return Vm
+
+        C = [first_row_d(c) for c in C] if time_varying else first_row_d(C)
+        V = [noiseless_first(v) for v in V] if isinstance(V, list) else noiseless_first(V)
+        X = Pd @ X @ Pd
     return LQGSystem.create(A, B, C, Q, R, X, V, horizon=T, QT=random_psd(rng, n))
 
 
@@ -58,8 +92,12 @@ def random_forecast(
     unforecast_rank: int | None = None,
     portion_rank: int | None = None,
     density: float = 0.7,
+    null_direction: np.ndarray | None = None,
 ) -> Forecast:
-    """Random explicit portions (t, tau) with t - tau <= max_lag."""
+    """Random explicit portions (t, tau) with t - tau <= max_lag.
+
+    ``null_direction``: every covariance has this vector in its null space.
+    """
     portions = []
     for t in range(T):
         for tau in range(max(0, t - max_lag), t + 1):
@@ -67,12 +105,19 @@ def random_forecast(
                 portions.append((t, tau, random_psd(rng, n, portion_rank, 0.5)))
     Wt = [random_psd(rng, n, unforecast_rank, 0.5) if unforecast_rank != 0 else np.zeros((n, n))
           for _ in range(T)]
+    if null_direction is not None:
+        d = np.asarray(null_direction, float) / np.linalg.norm(null_direction)
+        Pd = np.eye(n) - np.outer(d, d)
+        portions = [(t, tau, Pd @ c @ Pd) for t, tau, c in portions]
+        Wt = [Pd @ w @ Pd for w in Wt]
     return Forecast.explicit(Wt, portions, horizon=T)
 
 
 def random_problem(seed: int, **kw) -> Problem:
     rng = np.random.default_rng(seed)
     fkw = {k: kw.pop(k) for k in ("max_lag", "unforecast_rank", "portion_rank", "density") if k in kw}
+    if kw.get("zero_direction") is not None:
+        fkw["null_direction"] = kw["zero_direction"]
     system = random_system(rng, **kw)
     return Problem(system, random_forecast(rng, system.T, system.n, **fkw))
 
