@@ -45,7 +45,7 @@ from __future__ import annotations
 import sys
 import time
 from itertools import combinations
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -57,7 +57,7 @@ from lqgf_opt.model.problem import Problem
 from lqgf_opt.stacked import BACKENDS, StackedResult, build_structure
 
 from .attribution import attribute
-from .checks import CLOSED_FORM, PAIR, PROGRAM, ROUTE, Check, law_errors, ratio
+from .checks import PAIR, PROGRAM, ROUTE, Check, law_errors, ratio
 from .closed_loop import ClosedLoopResponses, closed_loop_responses
 from .forecast_check import forecast_checks
 from .policy_check import law_columns, policy_u_responses
@@ -279,33 +279,39 @@ def compare(
 
 def _value_checks(res: StackedResult, classical: StackedResult | None, sol: Solution, tol: dict,
                   S: float, error: str = "") -> list[Check]:
-    """Eq. 12 and the value decomposition, from the program's own numbers."""
+    """Eq. 12 and the value decomposition, from the program's own numbers.
+
+    ``classical`` is the same route's solve of the program with the forecast
+    ignored (None if it failed, with ``error``).
+    """
     label = res.label
     kw = dict(scope=ROUTE, routes=(label,))
     fc = res.structure.forecast
     c = sol.cost
-    names = (f"classical: {label} forecast ignored vs Eq. 12",
-             f"value: {label} value_control vs tr((P_(t+1) - N0) hat-W)",
-             f"value: {label} value_filter vs the programs")
-    out = [Check.upper(f"status: {label} classical program", None if classical is None else 0.0, 0.0,
-                       error or "solved", **kw)]
+    base = max(abs(float(c.total)), COST_FLOOR * S) if S > 0 else 0.0
     if res.P is not None and res.N0 is not None and fc.K:
         vc = float(np.einsum("kij,kji->", res.P[fc.t + 1] - res.N0, fc.cov))
     else:
         vc = 0.0 if fc.K == 0 else None
-    base = max(abs(float(c.total)), COST_FLOOR * S)
-    out.append(Check.upper(names[1], None if vc is None else ratio(abs(vc - c.value_control), base),
-                           tol["value"], "" if vc is None else f"program {vc:.12g}", **kw))
+    missing = "the classical program did not solve"
     if classical is None:
-        out.append(Check.upper(names[0], None, tol["classical"], "the classical program did not solve", **kw))
-        out.append(Check.upper(names[2], None, tol["value"], "the classical program did not solve", **kw))
-        return out
-    out.append(Check.upper(names[0], _cost_err(classical.cost, c.classical, S), tol["classical"],
-                           f"program {classical.cost:.12g}", **kw))
-    vf = None if vc is None else float(classical.cost - res.cost - vc)
-    out.append(Check.upper(names[2], None if vf is None else ratio(abs(vf - c.value_filter), base),
-                           tol["value"], "" if vf is None else f"program {vf:.12g}", **kw))
-    return out[:1] + [out[2], out[1], out[3]]
+        cl_val = cl_detail = vf = None
+    else:
+        cl_val = _cost_err(classical.cost, c.classical, S)
+        cl_detail = f"program {classical.cost:.12g}"
+        vf = None if vc is None else float(classical.cost - res.cost - vc)
+    return [
+        Check.upper(f"status: {label} classical program", None if classical is None else 0.0, 0.0,
+                    error or "solved", **kw),
+        Check.upper(f"classical: {label} forecast ignored vs Eq. 12", cl_val, tol["classical"],
+                    cl_detail or missing, **kw),
+        Check.upper(f"value: {label} value_control vs tr((P_(t+1) - N0) hat-W)",
+                    None if vc is None else ratio(abs(vc - c.value_control), base), tol["value"],
+                    "needs probes" if vc is None else f"program {vc:.12g}", **kw),
+        Check.upper(f"value: {label} value_filter vs the programs",
+                    None if vf is None else ratio(abs(vf - c.value_filter), base), tol["value"],
+                    missing if classical is None else f"program {vf:.12g}", **kw),
+    ]
 
 
 def _pair_checks(a: StackedResult, b: StackedResult, tol: dict, S: float) -> list[Check]:

@@ -67,7 +67,7 @@ def policy_u_responses(policy: Any, structure: StackedStructure, schedule: Any =
 
     st = structure
     sysm, fc = st.system, st.forecast
-    T, n, k = st.T, st.n, st.k
+    T, n = st.T, st.n
     cols = law_columns(st) if columns is None else np.asarray(columns, dtype=np.int64)
     Z = int(cols.size)
     kind = st.group_kind[st.col_group[cols]]
