@@ -55,8 +55,8 @@ def _inaccurate_clarabel(monkeypatch, size=1e-4):
     """Clarabel's answer off by a relative ``size`` in the u-responses (both clarabel routes alike)."""
     orig = crosscheck._solve_route
 
-    def route(backend, solver, st, qp=None):
-        res = orig(backend, solver, st, qp)
+    def route(backend, solver, st, *a, **kw):
+        res = orig(backend, solver, st, *a, **kw)
         if solver != "clarabel" or st.forecast.K == 0:
             return res
         z = np.array(res.z)

@@ -152,22 +152,20 @@ def _bad_qp_data(prob, monkeypatch):
 
 
 def _failed_solve(prob, monkeypatch):
-    import lqgf_opt.stacked.cvxpy_backend as cvb
+    def broken(backend, solver, st, *a, **kw):
+        raise SolverError(f"{backend}/{solver}: status 'inaccurate'")
 
-    def broken(st, **kw):
-        raise SolverError("cvxpy/clarabel: CVXPY status 'optimal_inaccurate'")
-
-    monkeypatch.setattr(cvb, "solve_cvxpy", broken)
+    monkeypatch.setattr(crosscheck, "_solve_route", broken)
     return verify(prob, "cvxpy")
 
 
 def _failed_classical_solve(prob, monkeypatch):
     orig = crosscheck._solve_route
 
-    def route(backend, solver, st, qp=None):
+    def route(backend, solver, st, *a, **kw):
         if st.forecast.K == 0:        # the classical program has no portions
             raise SolverError(f"{backend}/{solver}: status 'max iterations reached'")
-        return orig(backend, solver, st, qp)
+        return orig(backend, solver, st, *a, **kw)
 
     monkeypatch.setattr(crosscheck, "_solve_route", route)
     return verify(prob, "cvxpy")

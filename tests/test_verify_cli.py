@@ -111,8 +111,8 @@ def test_verify_exit_3_on_an_inaccurate_solver_alone(capsys, monkeypatch):
 
     orig = cc._solve_route
 
-    def route(backend, solver, st, qp=None):
-        res = orig(backend, solver, st, qp)
+    def route(backend, solver, st, *a, **kw):
+        res = orig(backend, solver, st, *a, **kw)
         if solver == "piqp" and st.forecast.K:
             res = replace(res, cost=res.cost * (1 + 1e-6))   # PIQP's J off, the law untouched
         return res

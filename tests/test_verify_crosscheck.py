@@ -184,13 +184,12 @@ def test_ordering_check_fails_on_a_wrong_program_number(small):
 
 def test_failed_solve_is_a_loud_fail(small, monkeypatch):
     prob, _ = small
-    import lqgf_opt.stacked.cvxpy_backend as cb
+    def broken(backend, solver, st, *a, **kw):
+        raise SolverError(f"{backend}/{solver}: status 'inaccurate'")
 
-    def broken(st, **kw):
-        raise SolverError("cvxpy/clarabel: CVXPY status 'optimal_inaccurate'")
-
-    monkeypatch.setattr(cb, "solve_cvxpy", broken)
+    monkeypatch.setattr(crosscheck, "_solve_route", broken)
     rep = verify(prob, "cvxpy")
+    assert rep.verdict == "no route" and rep.exit_status == 3
     assert not rep.passed
     assert rep.programs[0].cost is None and rep.programs[0].status.startswith("failed")
     assert [c.name for c in rep.failures] == ["status: cvxpy/clarabel"]

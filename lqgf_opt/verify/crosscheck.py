@@ -391,14 +391,19 @@ def select_routes(backends: str | Iterable[str] = "all",
     return routes
 
 
-def _solve_route(backend: str, solver: str, st, qp=None) -> StackedResult:
-    if backend == "cvxpy":
-        from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
+def _solve_route(backend: str, solver: str, st, modelled=None, progress=None) -> StackedResult:
+    """One route of the stacked contract (:func:`lqgf_opt.stacked.solve_route`, KKT polish on)."""
+    from lqgf_opt.stacked import solve_route
 
-        return solve_cvxpy(st)
-    from lqgf_opt.stacked.casadi_backend import solve_casadi
+    return solve_route(st, f"{backend}/{solver}", modelled=modelled, progress=progress)
 
-    return solve_casadi(st, (solver,), qp=qp)[0]
+
+def _model(layer: str, st, progress=None):
+    """The modelling layer's data, built once and shared by its routes."""
+    from lqgf_opt.stacked import get_route
+
+    name = next(r for r in ("cvxpy/clarabel", "casadi/clarabel") if r.startswith(layer + "/"))
+    return get_route(name).model(st, progress)
 
 
 class _Progress:
@@ -420,6 +425,12 @@ class _Progress:
     def stage(self, text: str) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(text, refresh=True)
+
+    def event(self, ev) -> None:
+        """Callback for the stacked routes' :class:`~lqgf_opt.stacked.ProgressEvent` s."""
+        if self.bar is not None:
+            att = f" attempt {ev.attempt}/{ev.attempts}" if ev.attempt else ""
+            self.bar.set_postfix_str(f"{ev.route} {ev.stage}{att} {ev.message}"[:80], refresh=True)
 
     def done(self) -> None:
         if self.bar is not None:
@@ -482,6 +493,7 @@ def verify(
     solution: Solution | None = None,
     tolerances: dict | None = None,
     progress: bool | None = False,
+    force: bool = False,
 ) -> VerifyReport:
     """Cross-check the closed form against the stacked program on one problem.
 
@@ -500,7 +512,11 @@ def verify(
     tolerances : dict, optional
         Overrides of :data:`TOLERANCES` (validated).
     progress : bool, optional
-        A tqdm bar on stderr naming the stage; None: when stderr is a terminal.
+        A tqdm bar on stderr naming the stage (and the routes' build, solve,
+        attempt and polish events); None: when stderr is a terminal.
+    force : bool
+        Build the program even when its estimated peak memory does not fit
+        (:func:`lqgf_opt.stacked.check_size`).
 
     Returns
     -------
@@ -513,6 +529,9 @@ def verify(
     ------
     ValidationError
         Unknown backend, solver or tolerance.
+    ProblemTooLargeError
+        The program would not fit in memory (the message names the largest
+        horizon that fits), unless ``force``.
     MissingDependencyError
         A backend's optional dependency is missing.
 
@@ -529,6 +548,9 @@ def verify(
     tol = merge_tolerances(tolerances)
     labels = [f"{b}/{s}" for b, s in routes]
     casadi = any(b == "casadi" for b, _ in routes)
+    from lqgf_opt.stacked import check_size
+
+    check_size(problem, probes=True, routes=labels, force=force)
     bar = _Progress(3 + 2 * len(routes) + 2 * casadi, progress, problem.name or "problem")
     try:
         bar.stage("closed form")
@@ -547,25 +569,25 @@ def verify(
         programs: list[ProgramRecord] = []
         results: list[StackedResult] = []
         route_checks: list[Check] = []
-        qp = qp_cl = None
+        models: dict[tuple[str, bool], object] = {}
         if casadi:
-            from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure
+            from lqgf_opt.stacked.casadi_backend import compare_with_structure
 
             bar.stage("casadi: building")
-            qp = build_casadi(st)
-            diff = compare_with_structure(st, qp)
+            models["casadi", False] = _model("casadi", st, bar.event)
+            diff = compare_with_structure(st, models["casadi", False].data)
             worst = max(diff, key=diff.get)
             casadi_labels = tuple(lab for lab in labels if lab.startswith("casadi/"))
             checks.append(Check.upper("qp data: casadi vs vectorised assembly", diff[worst], tol["qp_data"],
                                       f"worst in {worst}", scope=PROGRAM, routes=casadi_labels))
             bar.done()
             bar.stage("casadi: building the classical program")
-            qp_cl = build_casadi(st_cl)
+            models["casadi", True] = _model("casadi", st_cl, bar.event)
             bar.done()
         for (backend, solver), label in zip(routes, labels):
             bar.stage(f"{label}: solving")
             try:
-                res = _solve_route(backend, solver, st, qp)
+                res = _solve_route(backend, solver, st, models.get((backend, False)), bar.event)
             except SolverError as exc:
                 programs.append(ProgramRecord(backend=backend, solver=solver, cost=None, status=f"failed: {exc}"))
                 route_checks.append(Check.upper(f"status: {label}", None, 0.0, str(exc), scope=ROUTE,
@@ -581,7 +603,7 @@ def verify(
             route_checks.extend(compare(res, sol, law_ref, tol, scale=S))
             bar.stage(f"{label}: classical program")
             try:
-                res_cl, err = _solve_route(backend, solver, st_cl, qp_cl), ""
+                res_cl, err = _solve_route(backend, solver, st_cl, models.get((backend, True)), bar.event), ""
             except SolverError as exc:
                 res_cl, err = None, str(exc)
             route_checks.extend(_value_checks(res, res_cl, sol, tol, S, err))
