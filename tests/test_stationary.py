@@ -236,3 +236,42 @@ def test_verify_refuses_a_stationary_file():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "finite-horizon program" in out.stderr
+
+
+def test_unweighted_unstable_mode_is_stabilised():
+    """Departure 1 of theory.md §12.2: the stationary solver returns the stabilising solution.
+
+    Q does not see x_1 (unstable, 1.2): the finite optimum lets it grow, so the finite middle
+    average is lower than the stationary cost, which pays to keep the loop bounded.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    sysm = LQGSystem.create(np.diag([1.2, 0.5]), np.eye(2), np.eye(2), np.diag([0.0, 1.0]), np.eye(2),
+                            np.eye(2), np.eye(2), horizon=INF)
+    fc = Forecast.none(np.eye(2), horizon=INF)
+    sol = solve(sysm, fc)
+    assert sol.control_radius < 1.0
+    # the stabilising DARE solution, as LAPACK's QZ method finds it: round-off
+    assert_allclose(sol.P, solve_discrete_are(sysm.A, sysm.B, sysm.Q, sysm.R), rtol=1e-10, atol=1e-12)
+    assert sol.P[0, 0] > 0.1                     # it pays for x_1
+    T = 100
+    J = [solve(sysm.with_horizon(h), fc.finite(h)).cost.total for h in (T, 2 * T)]
+    middle = (J[1] - J[0]) / T
+    assert middle < sol.cost.per_step - 0.5      # measured: 1.2127 vs 1.7807
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_scalar_output_with_perfect_preview_gets_a_stabilising_gain(seed):
+    """V = 0, tilde-W = 0, one output, unstable A: Sigma = 0, and the gain on the exact output
+    must still stabilise A(I - LC) (the minimum-norm gain is 0 and would leave A itself)."""
+    rng = np.random.default_rng(60 + seed)
+    n = 3
+    A = rng.standard_normal((n, n)) * 0.8
+    A[0, 0] += 1.0
+    sysm = LQGSystem.create(A, rng.standard_normal((n, 1)), rng.standard_normal((1, n)), np.eye(n), 1.0,
+                            None, 0.0, horizon=INF)
+    sol = solve(sysm, Forecast.preview(random_psd(rng, n) + 0.1 * np.eye(n), horizon=INF, H=2))
+    assert sol.filter_radius < 1.0
+    assert_allclose(sol.Sigma, 0.0, atol=1e-10 * np.abs(sol.P).max())
+    # the Lyapunov route uses this gain: it must reproduce the per-step cost (round-off)
+    assert_allclose(exact_per_step(sol).per_step, sol.cost.per_step, rtol=1e-8)
