@@ -143,7 +143,7 @@ def test_routes_agree_and_probabilities_hold(small, small_sol):
 def test_policy_realises_the_program(small, small_sol):
     loop = affine_closed_loop(small_sol.policy(), small.system, small.forecast)
     # the impulse-response closed loop and the program objective: round-off only
-    assert_allclose(loop.cost(small.system), small_sol.program_cost, rtol=1e-9)
+    assert_allclose(loop.cost(small.system), small_sol.program_cost, rtol=1e-9, atol=0)
     assert_allclose(loop.u_mean, small_sol.u_mean, rtol=0, atol=1e-9 * np.abs(small_sol.u_mean).max())
     Ca = np.einsum("taz,tbz->tab", loop.Phi_u, loop.Phi_u)
     Cb = np.einsum("taz,tbz->tab", small_sol.Phi_u, small_sol.Phi_u)
@@ -158,7 +158,8 @@ def test_exact_probability_matches_the_gaussian_formula(small, small_sol):
     sd = np.linalg.norm(c.coefficients @ loop.Phi_x[t])
     from scipy.stats import norm
 
-    assert_allclose(small_sol.exact.values[-1].probability[3], norm.sf((c.bound - mean) / sd), rtol=1e-10)
+    # the same Gaussian tail from the same closed loop: round-off only
+    assert_allclose(small_sol.exact.values[-1].probability[3], norm.sf((c.bound - mean) / sd), rtol=1e-10, atol=0)
 
 
 def test_json_output_keys(small):
@@ -209,7 +210,7 @@ def test_risk_half_is_a_constraint_on_the_mean():
     mcost, _, _, status = solve_mean_program(prob, (rows.A[:, lay.nz: lay.nv], rows.b))
     assert status == "optimal"
     # separation: zero-mean J* + the mean problem under a' ubar <= b (SOC-free, so 1e-8)
-    assert_allclose(sol.cost.total, ref.cost.total - ref.cost.mean + mcost, rtol=1e-8)
+    assert_allclose(sol.cost.total, ref.cost.total - ref.cost.mean + mcost, rtol=1e-8, atol=0)
     # the probability at risk 0.5 is exactly 1/2 where the mean constraint binds
     p = sol.exact.values[0].probability
     assert np.all(p <= 0.5 + 1e-7) and np.max(p) > 0.5 - 1e-4
@@ -365,16 +366,17 @@ def test_example_file_verifies():
 
 @pytest.mark.slow
 def test_monte_carlo_frequencies_match_exact_probabilities(small, small_sol):
-    from lqgf_opt.simulation.constraint_mc import simulate_constraints, wilson_interval
+    from scipy.stats import binom
+
+    from lqgf_opt.simulation.constraint_mc import simulate_constraints
 
     n = 200_000
     mc = simulate_constraints(small_sol.policy(), small, n, seed=11)
-    exact = small_sol.exact.values
     tests = sum(len(c.steps) for c in small.constraints)
-    # Bonferroni over every (constraint, step): each interval at level 1 - 0.01 / tests
-    from scipy.stats import norm
-
-    z = norm.isf(0.005 / tests)
-    for i, v in enumerate(exact):
-        lo, hi = wilson_interval(mc.counts[i], n, z=z)
-        assert np.all((v.probability >= lo) & (v.probability <= hi)), (i, v.probability, lo, hi)
+    # exact two-sided binomial test per (constraint, step), Bonferroni over all of
+    # them at family level 0.01 (Wilson intervals are too coarse for the steps whose
+    # exact probability is ~1e-7: one violation in 2e5 already excludes it)
+    for i, v in enumerate(small_sol.exact.values):
+        k, p = mc.counts[i], v.probability
+        pval = np.minimum(1.0, 2 * np.minimum(binom.cdf(k, n, p), binom.sf(k - 1, n, p)))
+        assert np.all(pval >= 0.01 / tests), (i, k, n * p, pval)

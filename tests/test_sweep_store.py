@@ -42,8 +42,8 @@ def run_cli(*args, timeout=120):
 
 
 def test_sigkill_mid_sweep_then_resume_loses_and_repeats_nothing(tmp_path):
-    # 2,400 robot points at a few ms each; rows are flushed every 0.2 s, so the kill lands mid-way
-    grid = {"forecast.gamma": [round(0.01 * i, 2) for i in range(100)], "forecast.H": [1, 2, 3, 4, 5, 6],
+    # 1,200 robot points at a few ms each; rows are flushed every 0.1 s, so the kill lands mid-way
+    grid = {"forecast.gamma": [round(0.02 * i, 2) for i in range(50)], "forecast.H": [1, 2, 3, 4, 5, 6],
             "forecast.alpha": [0.5, 1.0, 2.0, 4.0]}
     spec_path = write_spec(tmp_path, grid)
     out = tmp_path / "out"
@@ -51,7 +51,7 @@ def test_sigkill_mid_sweep_then_resume_loses_and_repeats_nothing(tmp_path):
     n = spec.n_points
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "lqgf_opt.cli", "sweep", str(spec_path), "--out", str(out),
-                             "--workers", "2", "--flush", "0.2", "--no-progress"],
+                             "--workers", "2", "--flush", "0.1", "--no-progress"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     deadline = time.monotonic() + 120
@@ -198,3 +198,17 @@ def test_results_load_in_one_line(tmp_path):
     assert rows[0]["exact_optimal"] == pytest.approx(rows[0]["cost_total"], rel=1e-10)
     assert rows[0]["exact_classical"] == pytest.approx(solve(robot).cost.classical, rel=1e-10) or \
         rows[0]["forecast.H"] == 1
+
+
+def test_stationary_base_file(tmp_path):
+    spec_path = write_spec(tmp_path, {"forecast.gamma": [0.0, 0.5, 1.0]}, base="robot_stationary.json",
+                           compute=["solve", "evaluate"], evaluate={"policies": ["optimal", "classical"]})
+    run_sweep(spec_path, tmp_path / "out", workers=1, progress=False)
+    rows = read_results(tmp_path / "out").to_pylist()
+    assert [r["status"] for r in rows] == ["ok", "ok", "error"]
+    assert "no stabilising solution" in rows[2]["error"]  # gamma = 1 leaves the filter no noise
+    for r in rows[:2]:
+        # the exact per-step cost of the optimal stationary policy is J* per step (both exact)
+        assert r["exact_optimal"] == pytest.approx(r["cost_total"], rel=1e-9)
+        assert r["exact_classical"] >= r["exact_optimal"]
+    assert rows[0]["exact_classical"] == pytest.approx(rows[0]["exact_optimal"], rel=1e-9)  # gamma = 0
