@@ -13,8 +13,10 @@ Every mutant runs in its own temporary copy of the tree (never the shared
 worktree), so ``--jobs`` runs them in parallel.  Per mutant:
 
 * ``lqgf verify`` on the shipped examples (``--examples``; default the
-  scalar, time-varying and partially noiseless ones, all routes); the mutant
-  is caught when any exit status is not 0;
+  scalar, time-varying and partially noiseless ones, all routes, plus
+  ``@preview``, a small preview-model problem, since no shipped example uses
+  that model; the robot is left out for time); the mutant is caught when any
+  exit status is not 0;
 * the relevant fast tests (``--tests``; default the verify, solver,
   forecast, controller, singular-V and stacked tests, ``-x``), caught on a
   non-zero pytest status.
@@ -148,7 +150,13 @@ MUTANTS = [
            kind="check"),
 ]
 
-DEFAULT_EXAMPLES = ["examples/scalar_R1.json", "examples/time_varying.json", "examples/partially_noiseless.json"]
+DEFAULT_EXAMPLES = ["examples/scalar_R1.json", "examples/time_varying.json", "examples/partially_noiseless.json",
+                    "@preview"]
+
+#: No shipped example uses the preview model; ``@preview`` is this small one, written into the copy.
+PREVIEW = ('{"name": "preview", "horizon": 10, "system": {"A": [[1.0, 0.1], [0.0, 0.95]], "B": [[0.0], [1.0]], '
+           '"C": [[1.0, 0.0]], "Q": [[1.0, 0.0], [0.0, 0.1]], "R": 0.5, "X": [[0.2, 0.0], [0.0, 0.2]], "V": 0.1}, '
+           '"forecast": {"model": "preview", "W": [[0.05, 0.0], [0.0, 0.1]], "H": 2}}')
 DEFAULT_TESTS = ["tests/test_verify_checks.py", "tests/test_verify_attribution.py", "tests/test_verify_controller.py",
                  "tests/test_singular_v.py", "tests/test_solver.py", "tests/test_forecast_models.py",
                  "tests/test_controller.py", "tests/test_stacked_backends.py", "tests/test_verify_crosscheck.py"]
@@ -187,6 +195,8 @@ def run_mutant(mutant: Mutant, examples: list[str], tests: list[str], timeout: f
         tree = Path(tmp)
         _copy_tree(tree)
         apply(mutant, tree)
+        (tree / "mutation_preview.json").write_text(PREVIEW)
+        examples = ["mutation_preview.json" if ex == "@preview" else ex for ex in examples]
         verify_codes = [_run([sys.executable, "-m", "lqgf_opt.cli", "verify", ex, "--no-progress"], tree, timeout)
                         for ex in examples]
         suite = _run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], tree,

@@ -96,3 +96,30 @@ def test_zero_direction_has_zero_variance():
     sol = solve(prob)
     # the state along d is known exactly at every step
     assert_allclose(np.einsum("i,tij,j->t", d, sol.Sigma, d), 0.0, rtol=0, atol=1e-12)
+
+
+def _rotated_example(seed):
+    """The example in random orthonormal coordinates: its exact zeros become round-off."""
+    from lqgf_opt import Forecast, LQGSystem, Problem
+
+    base = load_problem(EXAMPLE)
+    s = base.system
+    Qo, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((2, 2)))
+    sysm = LQGSystem.create(Qo @ s.A[0] @ Qo.T, Qo @ s.B[0], s.C[0] @ Qo.T, Qo @ s.Q[0] @ Qo.T, s.R[0],
+                            Qo @ s.X @ Qo.T, s.V[0], horizon=s.T, QT=Qo @ s.QT @ Qo.T)
+    fc = Forecast.window(Qo @ np.diag([0.2, 0.0]) @ Qo.T, horizon=s.T, H=3, gamma=0.6, alpha=0.8)
+    return Problem(sysm, fc, f"rotated-{seed}")
+
+
+def test_rotated_example_matches_dense_conditioning():
+    # In rotated coordinates the zero eigenvalue of the innovation covariance is
+    # round-off of either sign; keeping a positive one (a pseudo-inverse threshold
+    # at round-off) divides by it and moves Sigma by up to 3e-8 on these seeds.
+    worst = 0.0
+    for seed in range(12):
+        prob = _rotated_example(seed)
+        ref = conditional_error_covariances(prob.system, prob.forecast)
+        err = float(np.abs(solve(prob).Sigma - ref).max() / np.abs(ref).max())
+        worst = max(worst, err)
+    # two exact computations of one conditional covariance: observed 6e-15
+    assert worst < 1e-12, worst
