@@ -48,7 +48,9 @@ def check(text: str, root: Path) -> list[str]:
     for child in sorted(_children(pkg)):
         if f"lqgf_opt/{child}" not in listed:
             problems.append(f"not listed: lqgf_opt/{child}")
-    for top in sorted(p.name + "/" for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    # `pip install -e .` (what CI runs) writes lqgf_opt.egg-info/ beside the sources; it is not layout
+    for top in sorted(p.name + "/" for p in root.iterdir()
+                      if p.is_dir() and not p.name.startswith(".") and not p.name.endswith(".egg-info")):
         if top != "lqgf_opt/" and top not in listed:
             problems.append(f"not listed: {top}")
     # a row that names its modules names all of them
