@@ -139,3 +139,25 @@ def test_progress_bar_when_asked(capsys):
     assert "evaluate" in capsys.readouterr().err
     evaluate_policies(sol, ["optimal", "earliest"], progress=False)
     assert capsys.readouterr().err == ""
+
+
+def test_explicit_earliest_gains_are_refused_beyond_the_memory_limit(monkeypatch, capsys):
+    from lqgf_opt import ProblemTooLargeError
+    from lqgf_opt.cli import main
+    from lqgf_opt.simulation.policies import registry
+
+    prob = load_problem(EXAMPLES / "robot.json")
+    sol = solve(prob)
+    T, m, n = prob.system.T, prob.system.m, prob.system.n
+    # a limit between the sizes of T=30 and T=31 makes the robot (T=50) too large
+    monkeypatch.setattr(registry, "EXPLICIT_GAINS_BYTES", registry.explicit_gains_bytes(30, m, n) + 1)
+    with pytest.raises(ProblemTooLargeError, match=r"largest horizon that fits is T=30\b") as exc:
+        linear_policy("earliest", sol)
+    assert exc.value.largest_T == 30
+    # the exact cost needs no explicit gains, so it still works
+    assert exact_cost(sol, "earliest").total > 0
+    assert main(["simulate", str(EXAMPLES / "robot.json"), "--policy", "earliest", "--samples", "10"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lqgf: error: policy 'earliest'") and "Traceback" not in err
+    monkeypatch.setattr(registry, "EXPLICIT_GAINS_BYTES", registry.explicit_gains_bytes(T, m, n))
+    assert linear_policy("earliest", sol).ff_t.size == T * (T + 1) // 2

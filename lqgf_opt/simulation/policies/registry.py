@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from ...closed_form.controller import OnlineController
-from ...exceptions import ValidationError
+from ...exceptions import ProblemTooLargeError, ValidationError
 from ...model.forecast import Forecast
 from .adjoint import AdjointFeedforward, AdjointPolicy
 from .controllers import EarliestController, LinearController, TruncatedController, _solve
@@ -105,9 +105,44 @@ def _earliest_compact(name: str, sol: "Solution", h: int | None) -> AdjointPolic
                          K=sol.K, predict=True, feedforward=AdjointFeedforward.of_solution(sol))
 
 
+#: Memory the explicit earliest gains may take (the pairs, their copies and the fast
+#: Monte Carlo path's dense per-step gain rows); beyond it ``linear_policy("earliest")`` refuses.
+EXPLICIT_GAINS_BYTES = 2 * 2**30
+
+
+def explicit_gains_bytes(T: int, m: int, n: int, rows: int | None = None) -> int:
+    """Bytes of the explicit ``earliest`` feedforward at horizon T (``rows`` indices with a forecast).
+
+    The pairs t <= i take three copies of m x n floats each (built, concatenated,
+    frozen); the fast Monte Carlo path adds one dense (m, T n) row of gains per step.
+
+    Examples
+    --------
+    >>> explicit_gains_bytes(2000, 2, 4) / 2**30 > 0.5
+    True
+    """
+    rows = T if rows is None else rows
+    pairs = rows * (T + 1) // 2 if rows == T else rows * T
+    return 8 * m * n * (3 * pairs + T * T)
+
+
 def _earliest(name: str, sol: "Solution", h: int | None) -> LinearPolicy:
     fc = sol.forecast
-    ff_t, ff_i, ff_gain = AdjointFeedforward.of_solution(sol).gains(np.asarray(fc.t))
+    T, m, n = sol.system.T, sol.system.m, sol.system.n
+    rows = np.unique(np.asarray(fc.t))
+    need = explicit_gains_bytes(T, m, n, rows.size if rows.size < T else None)
+    if need > EXPLICIT_GAINS_BYTES:
+        lo, hi = 0, T          # largest horizon of this shape (every step forecast) that fits
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            lo, hi = (mid, hi) if explicit_gains_bytes(mid, m, n) <= EXPLICIT_GAINS_BYTES else (lo, mid - 1)
+        largest = lo
+        raise ProblemTooLargeError(
+            f"policy {name!r}: its explicit feedforward ({T * (T + 1) // 2} gains at T={T}) needs about "
+            f"{need / 2**30:.1f} GiB, over the {EXPLICIT_GAINS_BYTES / 2**30:.0f} GiB limit; the largest "
+            f"horizon that fits is T={largest}.  Its exact cost needs no explicit gains "
+            "(lqgf evaluate, exact_cost)", largest_T=largest, available=EXPLICIT_GAINS_BYTES)
+    ff_t, ff_i, ff_gain = AdjointFeedforward.of_solution(sol).gains(rows)
     return LinearPolicy._from_arrays(name, sol.system, fc, sol.L, sol.K, True,
                                      ff_t, ff_i, ff_gain, np.zeros_like(fc.tau))
 
