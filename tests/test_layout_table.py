@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,6 +39,19 @@ def _children(pkg: Path) -> set[str]:
     return out
 
 
+def _repository_folders(root: Path) -> set[str]:
+    """Top-level folders holding tracked files (git), else every non-hidden folder but build output."""
+    try:
+        out = subprocess.run(["git", "-C", str(root), "ls-files"], capture_output=True, text=True,
+                             timeout=60, check=True).stdout.split()
+    except (OSError, subprocess.SubprocessError):
+        out = []
+    if out:
+        return {f.split("/")[0] + "/" for f in out if "/" in f and not f.startswith(".")}
+    return {p.name + "/" for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")
+            and not p.name.endswith(".egg-info") and p.name != "build"}
+
+
 def check(text: str, root: Path) -> list[str]:
     problems = []
     listed = _table_paths(text)
@@ -48,9 +62,9 @@ def check(text: str, root: Path) -> list[str]:
     for child in sorted(_children(pkg)):
         if f"lqgf_opt/{child}" not in listed:
             problems.append(f"not listed: lqgf_opt/{child}")
-    # `pip install -e .` (what CI runs) writes lqgf_opt.egg-info/ beside the sources; it is not layout
-    for top in sorted(p.name + "/" for p in root.iterdir()
-                      if p.is_dir() and not p.name.startswith(".") and not p.name.endswith(".egg-info")):
+    # only folders of the repository: `pip install -e .` (what CI runs) writes lqgf_opt.egg-info/,
+    # and a user's `lqgf reproduce --out reproduction` or `pip wheel .` leave folders that are not layout
+    for top in sorted(_repository_folders(root)):
         if top != "lqgf_opt/" and top not in listed:
             problems.append(f"not listed: {top}")
     # a row that names its modules names all of them
