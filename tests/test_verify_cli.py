@@ -122,3 +122,16 @@ def test_verify_exit_3_on_an_inaccurate_solver_alone(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "SOLVER FAILURE" in out and "casadi/piqp is inaccurate" in out
     assert "FAIL  cost: casadi/piqp" in out
+
+
+def test_verify_refuses_a_program_that_does_not_fit(capsys, tmp_path):
+    # issue 8 item 2: T = 2000 of the mass-spring-damper once grew past 23 GB
+    prob = {"horizon": 2000,
+            "system": {"A": [[0.995037, 0.098842], [-0.098842, 0.975269]], "B": [[0.004963], [0.098842]],
+                       "C": [[1, 0]], "Q": [[1, 0], [0, 0.1]], "R": 0.1, "X": [[0.1, 0], [0, 0.1]], "V": 0.01},
+            "forecast": {"model": "window", "W": [[0.001, 0], [0, 0.01]], "H": 5, "gamma": 0.7, "alpha": 0.8}}
+    path = tmp_path / "msd2000.json"
+    path.write_text(json.dumps(prob))
+    assert main(["verify", str(path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "too large" in err and "largest horizon" in err and "--force" in err
