@@ -181,3 +181,13 @@ def test_cli_stationary_errors_exit_2(tmp_path):
     assert "unit circle" in out.stderr and "tilde-W" in out.stderr
     out = lqgf("simulate", str(ROBOT), "--samples", "5", "--batches", "10")
     assert out.returncode == 2 and "cannot fill" in out.stderr
+    out = lqgf("simulate", str(ROBOT), "--workers", "2")
+    assert out.returncode == 2 and "--workers: not used by a stationary simulation" in out.stderr
+    out = lqgf("evaluate", str(ROBOT), "--policy", "earliest")
+    assert out.returncode == 2 and "a stationary solution runs one of" in out.stderr
+
+
+def test_short_reprs(robot):
+    assert repr(robot.system) == "StationarySystem(horizon='infinite', n=4, m=2, k=4)"
+    assert "lags=[0, 1, 2, 3, 4, 5, 6, 7, 8, 9]" in repr(robot.forecast)
+    assert repr(robot).startswith("StationarySolution(J* per step=37.0705")

@@ -104,6 +104,12 @@ def run_simulate(args, problem) -> int:
 
     if getattr(args, "record", 0):
         raise ValidationError("--record: a stationary simulation records no trajectories")
+    unused = [flag for flag, used in (("--workers", getattr(args, "workers", 1) != 1),
+                                      ("--chunk", getattr(args, "chunk", None) is not None),
+                                      ("--generic", getattr(args, "generic", False))) if used]
+    if unused:
+        raise ValidationError(f"{', '.join(unused)}: not used by a stationary simulation (it runs "
+                              "--replicas loops together in one process, through the online controller)")
     sol = solve(problem)
     steps = args.samples
     replicas = getattr(args, "replicas", 32)

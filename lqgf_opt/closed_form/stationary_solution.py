@@ -118,6 +118,11 @@ class StationarySolution:
 
     stationary = True
 
+    def __repr__(self) -> str:
+        s, fc = self.system, self.forecast
+        return (f"StationarySolution(J* per step={self.cost.total:.8g}, n={s.n}, m={s.m}, k={s.k}, "
+                f"forecast {fc.model!r} with lags {fc.lags.tolist()})")
+
     def N0_at(self, lag: int) -> np.ndarray:
         """N_0 of the portion of lag ``lag``, shape (n, n)."""
         hit = np.nonzero(self.forecast.lags == lag)[0]

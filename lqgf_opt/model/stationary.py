@@ -148,9 +148,13 @@ class StationarySystem:
         return cls(n=n, m=m, k=k, A=_frozen(A_), B=_frozen(B_), C=_frozen(C_), Q=_frozen(Q_),
                    R=_frozen(R_), X=_frozen(X_), V=_frozen(V_))
 
+    @property
     def is_time_invariant(self) -> bool:
-        """Always True."""
+        """Always True (a property, as on :class:`~lqgf_opt.LQGSystem`)."""
         return True
+
+    def __repr__(self) -> str:
+        return f"StationarySystem(horizon='infinite', n={self.n}, m={self.m}, k={self.k})"
 
     def with_horizon(self, horizon: int):
         """The finite-horizon :class:`~lqgf_opt.LQGSystem` with the same data (Q_T = Q)."""
@@ -304,6 +308,11 @@ class StationaryForecast:
                                          per_step=False))
         cov = np.stack(covs) if covs else np.zeros((0, n_, n_))
         return cls._build(Wt, lags, cov, "explicit", {})
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.params.items() if k != "W")
+        return (f"StationaryForecast(model={self.model!r}, n={self.n}, lags={self.lags.tolist()}"
+                f"{', ' + shown if shown else ''})")
 
     # ------------------------------------------------------------------ queries
     @property

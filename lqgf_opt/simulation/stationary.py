@@ -292,7 +292,7 @@ def simulate_stationary(solution, policy: str = "optimal", *, steps: int = 20000
     rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence(seed)))
     x = rng.standard_normal((Rn, fx.shape[1])) @ fx.T
     future = np.zeros((Rn, D, n))                  # plant side: revealed portions of w_{t+j}
-    cost = np.zeros((Rn, blen * batches))
+    sums = np.zeros((Rn, batches))                # per-batch sums: memory O(R b), any run length
     ctrl.reset(Rn)
     AT, BT, CT, Q, R = s.A.T, s.B.T, s.C.T, s.Q, s.R
     show = progress if progress is not None else (sys.stderr.isatty() and total * Rn > 5_000_000)
@@ -322,7 +322,7 @@ def simulate_stationary(solution, policy: str = "optimal", *, steps: int = 20000
                 future[:, (t + lags) % D] += r
             u = ctrl.step_leads(y, r)
             if t >= burn:
-                cost[:, t - burn] = np.sum((x @ Q) * x, axis=1) + np.sum((u @ R) * u, axis=1)
+                sums[:, (t - burn) // blen] += np.sum((x @ Q) * x, axis=1) + np.sum((u @ R) * u, axis=1)
             slot = t % D
             x = x @ AT + u @ BT + future[:, slot] + ew[t - c0]
             future[:, slot] = 0.0
@@ -331,7 +331,7 @@ def simulate_stationary(solution, policy: str = "optimal", *, steps: int = 20000
     if bar is not None:
         bar.close()
     elapsed = time.perf_counter() - start
-    bm = cost.reshape(Rn, batches, blen).mean(axis=2)
+    bm = sums / blen
     flat = bm.reshape(-1)
     nb = flat.size
     mean = float(math.fsum(flat) / nb)
