@@ -115,7 +115,7 @@ def run_simulate(args, problem) -> int:
 
     if getattr(args, "record", 0):
         raise ValidationError("--record: a stationary simulation records no trajectories")
-    unused = [flag for flag, used in (("--workers", getattr(args, "workers", 1) != 1),
+    unused = [flag for flag, used in (("--workers", getattr(args, "workers", 1) not in (1, "auto")),
                                       ("--chunk", getattr(args, "chunk", None) is not None),
                                       ("--generic", getattr(args, "generic", False))) if used]
     if unused:
