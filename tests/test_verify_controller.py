@@ -29,14 +29,14 @@ def _mutant_step(bug: str):
         else:
             sol_ff = sol.feedforward
 
-        def advance(self_, t_, y_, C, L, K, idx, gains, A, B, predict):
+        def advance(self_, t_, y_, C, L, K, idx, gains, A, B, predict, **means):  # offset, wbar
             if bug == "sign-flip":
                 gains = -np.asarray(gains)
             if bug == "previous-gains":
                 idx, gains = sol_ff(t_)
             if bug == "no-forecast-in-prediction":
                 predict = False
-            return orig_advance(self_, t_, y_, C, L, K, idx, gains, A, B, predict)
+            return orig_advance(self_, t_, y_, C, L, K, idx, gains, A, B, predict, **means)
 
         self._advance = advance.__get__(self)
         try:
