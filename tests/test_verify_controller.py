@@ -90,8 +90,8 @@ def test_shared_loop_bug_fails_the_simulate_policy_check(monkeypatch):
     prob = random_problem(62, n=2, m=1, k=1, T=5, time_varying=True, max_lag=2)
     orig = LinearLoop._advance
 
-    def advance(self, t, y, C, L, K, idx, gains, A, B, predict):
-        return orig(self, t, y, C, L, K, idx, gains, A, B, False)
+    def advance(self, t, y, C, L, K, idx, gains, A, B, predict, **means):  # offset, wbar
+        return orig(self, t, y, C, L, K, idx, gains, A, B, False, **means)
 
     monkeypatch.setattr(LinearLoop, "_advance", advance)
     rep = verify(prob, "cvxpy")
