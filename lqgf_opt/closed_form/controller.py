@@ -99,7 +99,7 @@ class OnlineController(LinearLoop):
                 )
         s = sol.system
         idx, gains = sol.feedforward(t)
-        means = s.has_means
-        return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t], predict=True,
-                             offset=sol.offset[t] if means else None,
-                             wbar=s.w_mean[t] if means else None)
+        if s.has_means:
+            return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t],
+                                 predict=True, offset=sol.offset[t], wbar=s.w_mean[t])
+        return self._advance(t, y, s.C[t], sol.L[t], sol.K[t], idx, gains, s.A[t], s.B[t], predict=True)
