@@ -234,7 +234,7 @@ def run(task: Any, store: ResultStore, describe: Callable[[int], Any], *, worker
     t0 = time.perf_counter()
     bar = _bar(progress, store.n_points, summary.already, desc)
     if not flush_seconds > 0:
-        raise ValidationError(f"flush interval: must be > 0 seconds, found {flush_seconds}")
+        raise ValidationError(f"--flush (flush_seconds): must be > 0 seconds, found {flush_seconds}")
     sink = _Sink(store, summary, bar, on_rows, float(flush_seconds))
     try:
         if len(pending) == 0:
@@ -244,7 +244,7 @@ def run(task: Any, store: ResultStore, describe: Callable[[int], Any], *, worker
         else:
             w = default_workers() if workers is None else int(workers)
             if w < 1:
-                raise ValidationError(f"--workers: must be at least 1, found {w}")
+                raise ValidationError(f"--workers (workers): must be at least 1, found {w}")
             w = min(w, len(pending))
             summary.workers = w
             if w == 1:
