@@ -212,3 +212,29 @@ def test_stationary_base_file(tmp_path):
         assert r["exact_optimal"] == pytest.approx(r["cost_total"], rel=1e-9)
         assert r["exact_classical"] >= r["exact_optimal"]
     assert rows[0]["exact_classical"] == pytest.approx(rows[0]["exact_optimal"], rel=1e-9)  # gamma = 0
+
+
+class PoisonTask:
+    """Rows for every point, except that point 3 kills the worker process running it."""
+
+    def run(self, index, descriptor):
+        if index == 3:
+            os._exit(1)
+        return {"point": index, "status": "ok", "error": None, "seconds": 0.0}
+
+    def failure_row(self, index, descriptor, message):
+        return {"point": index, "status": "error", "error": message, "seconds": None}
+
+
+def test_a_point_that_kills_its_worker_becomes_an_error_row(tmp_path):
+    from lqgf_opt.sweep.runner import MAX_TRIES, run
+    from lqgf_opt.sweep.store import ResultStore
+
+    cols = [("point", "int"), ("status", "str"), ("error", "str"), ("seconds", "float")]
+    with ResultStore(tmp_path / "s", kind="sweep", identity={"t": 1}, columns=cols, n_points=12) as store:
+        summary = run(PoisonTask(), store, lambda i: None, workers=2, progress=False)
+    rows = read_results(tmp_path / "s").to_pylist()
+    assert [r["point"] for r in rows] == list(range(12)) and summary.errors == 1
+    # only the guilty point is blamed: the others in flight with it were rerun alone and passed
+    assert [r["status"] for r in rows] == ["ok"] * 3 + ["error"] + ["ok"] * 8
+    assert f"died {MAX_TRIES} times" in rows[3]["error"]
