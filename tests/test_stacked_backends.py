@@ -112,20 +112,26 @@ def test_non_optimal_status_raises_naming_it():
         solve_casadi(st, ("piqp",), qp_options={"piqp": {"max_iter": 1}})
 
 
-def test_clarabel_attempts_are_recorded():
-    # tilde-W = 0 makes the KKT matrix singular (the gains Y are not unique):
-    # the first attempt (static regularisation 1e-12) fails numerically and
-    # the second (Clarabel's default 1e-8) solves it; both are on record.
+def test_clarabel_attempts_are_recorded(monkeypatch):
+    # a first attempt that cannot succeed (no iterations allowed) is followed
+    # by the next one; both are on record, on both Clarabel routes
+    import lqgf_opt.stacked.clarabel_qp as cq
+
     prob = random_problem(31, T=6, unforecast_rank=0, time_varying=True)
+    hopeless = dict(tol_feas=1e-300, tol_gap_abs=1e-300, tol_gap_rel=1e-300, max_iter=2)
+    monkeypatch.setattr(cq, "CLARABEL_ATTEMPTS", (hopeless, {}))
     for backend in ("cvxpy", "casadi"):
         res = solve_stacked(prob, backend=backend)
         attempts = res.stats["attempts"]
-        assert len(attempts) == 2 and "NumericalError" in attempts[0], attempts
-        assert attempts[-1] in ("optimal [Clarabel: Solved]", "Solved")
+        assert len(attempts) == 2 and attempts[0] in cq.RETRY_STATUSES and attempts[1] == "Solved", attempts
         assert res.record()["attempts"] == attempts
-    # one attempt only when the options make the two the same
-    res = solve_stacked(prob, backend="casadi", options={"static_regularization_constant": 1e-8})
+    monkeypatch.undo()
+    # one attempt when the first succeeds (tilde-W = 0: a singular KKT matrix)
+    res = solve_stacked(prob, backend="casadi")
     assert res.stats["attempts"] == ["Solved"]
+    # and only distinct settings are tried
+    res = solve_stacked(prob, backend="casadi", options={"static_regularization_constant": 1e-8})
+    assert len(cq.attempt_options({"static_regularization_constant": 1e-8})) == 1
 
 
 def test_solve_qp_rejects_infeasible_and_bad_cones():

@@ -20,6 +20,7 @@ from conftest import EXAMPLES, random_problem
 from lqgf_opt import solve
 from lqgf_opt.model.problem import parse_problem
 from lqgf_opt.stacked import build_structure, solve_route
+from lqgf_opt.stacked.clarabel_qp import solve_clarabel
 from lqgf_opt.stacked.polish import polish_kkt
 from lqgf_opt.verify.closed_loop import closed_loop_responses
 
@@ -69,19 +70,28 @@ def test_mass_spring_damper_family(T, R):
     check_family_member(T, R)
 
 
-def test_the_issue_case_fails_without_the_polish():
-    # the bug itself: Clarabel at its tolerances, unpolished, is 1e-6 .. 1e-5 off
-    # at the last step; the polish is what brings it to round-off
+def test_the_issue_case_is_repaired_by_the_polish():
+    # the bug itself: Clarabel as it was called (static regularisation 1e-12,
+    # unscaled weights) stops at its tolerances 1e-6 .. 1e-5 off at the last
+    # step; the polish of that very point brings it to round-off
     prob = msd(30, 0.1)
     st = build_structure(prob)
     ref = closed_loop_responses(solve(prob), st).Phi_u_primitive
-    raw = solve_route(st, "casadi/clarabel", polish=False)
-    err, t = worst_step_error(raw, ref)
-    assert err > 1e-8 and t == prob.system.T - 1, (err, t)
-    pol = solve_route(st, "casadi/clarabel")
-    rec = pol.stats["polish"]
-    assert rec["applied"] and rec["after"]["stationarity"] < 1e-3 * rec["before"]["stationarity"]
-    assert worst_step_error(pol, ref)[0] <= STEP_RTOL
+    data = st.conic().scaled(1.0)
+    raw = solve_clarabel(data, {"static_regularization_constant": 1e-12})
+    assert raw.status == "optimal"
+
+    def err(z):
+        _, Phi_u = st.responses(z)
+        per = [np.linalg.norm(Phi_u[t, :, : st.n_primitive] - ref[t]) / np.linalg.norm(ref[t])
+               for t in range(st.T)]
+        return max(per), int(np.argmax(per))
+
+    e, t = err(raw.x)
+    assert e > 1e-8 and t == st.T - 1, (e, t)
+    out = polish_kkt(data, raw.x, raw.y)
+    assert out.applied and out.after["stationarity"] < 1e-3 * out.before["stationarity"]
+    assert err(out.x)[0] <= STEP_RTOL
 
 
 def test_polish_reaches_a_solution_of_a_singular_kkt_system():

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..exceptions import SolverError, ValidationError, missing_dependency
-from .conic import ConicData, ConicSolution
+from .conic import ConicData, ConicSolution, default_scale
 from .progress import ProgressCallback, emit
 from .result import StackedResult
 from .structure import NOISE, StackedStructure, psd_factor
@@ -172,7 +172,7 @@ def build_casadi(st: StackedStructure) -> ConicData:
     b = -np.asarray(g0, dtype=float).ravel()
     t3 = time.perf_counter()
     return ConicData.create(
-        Hess, np.zeros(st.nz), A, b, [("zero", A.shape[0])],
+        Hess, np.zeros(st.nz), A, b, [("zero", A.shape[0])], scale=default_scale(Hess),
         blocks=[("dynamics, purified outputs and policy", 0, A.shape[0])],
         meta={"built_by": "casadi", "build_s": t3 - t0,
               "timings": {"expressions_s": t1 - t0, "ad_s": t2 - t1, "evaluate_s": t3 - t2}},
@@ -235,6 +235,7 @@ def solve_casadi_plugin(
     plugin: str = "piqp",
     progress: ProgressCallback | None = None,
     route: str | None = None,
+    t0: float | None = None,
 ) -> ConicSolution:
     """Solve zero- and nonnegative-cone data with a QP plugin bundled with CasADi.
 
@@ -250,6 +251,8 @@ def solve_casadi_plugin(
     progress : callable, optional
     route : str, optional
         Name in events (default ``"casadi/<plugin>"``).
+    t0 : float, optional
+        ``time.perf_counter()`` at the start of the route (events' elapsed time).
 
     Returns
     -------
@@ -288,11 +291,12 @@ def solve_casadi_plugin(
             lba[rows] = data.b[rows]
     H = _dm(ca, data.P * data.scale)
     A = _dm(ca, data.A)
-    t0 = time.perf_counter()
+    t_start = time.perf_counter()
+    t0 = t_start if t0 is None else t0
     emit(progress, route, "solve", t0, f"CasADi plugin {plugin}", attempt=1, attempts=1)
     solver = ca.conic("stacked", plugin, {"h": H.sparsity(), "a": A.sparsity()}, opts)
     out = solver(h=H, g=ca.DM(data.q * data.scale), a=A, lba=ca.DM(lba), uba=ca.DM(uba))
-    solve_s = time.perf_counter() - t0
+    solve_s = time.perf_counter() - t_start
     stats = solver.stats()
     raw = str(stats.get("return_status", "unknown"))
     status = _plugin_status(bool(stats.get("success", False)), raw)

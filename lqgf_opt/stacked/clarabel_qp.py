@@ -19,9 +19,10 @@ gap and the dual residual grows :data:`DIVERGENCE_RATIO`-fold above the best
 value of the attempt and above :data:`DIVERGENCE_FLOOR`, or the cost stops
 being finite).  The last attempt is never stopped that way: the iterates of
 an infeasible problem diverge as well, and Clarabel needs them to build its
-infeasibility certificate.  On the mass-spring-damper at T = 80 the first attempt used
-to run 28 iterations (about 26 s) with the primal cost climbing to 3e38;
-the callback stops it at iteration 7.
+infeasibility certificate.  On the mass-spring-damper at T = 80 (unscaled
+data, with probes) an attempt with static regularisation 1e-12 ran past 130
+iterations (over 100 s) with the primal cost climbing past 1e300; the
+callback stops it at iteration 7.
 """
 
 from __future__ import annotations
@@ -64,15 +65,17 @@ CLARABEL_TOLERANCES = {
     "max_iter": 100,
 }
 
-#: Settings tried in turn, each over :data:`CLARABEL_TOLERANCES`.  A static
-#: regularisation of 1e-12 (Clarabel's default is 1e-8) keeps the KKT solve
-#: accurate when the weights are badly scaled (with 1e-8, Q/R ~ 1e8 stalls at
-#: AlmostSolved and Q/R ~ 1e-12 reports Solved with input responses off by
-#: 5e-4 relative, in our trials); when the KKT matrix is singular (non-unique
-#: gains Y, e.g. tilde-W = 0 or rank-deficient portions) or the first attempt
-#: diverges (long horizons), Clarabel's default 1e-8 is tried next.  Every
-#: attempt is status-checked; the result records the status of each.
-CLARABEL_ATTEMPTS = ({"static_regularization_constant": 1e-12}, {})
+#: Settings tried in turn, each over :data:`CLARABEL_TOLERANCES`: Clarabel's
+#: default static regularisation (1e-8) first, then 1e-12.  With the
+#: objective scaled to max|P| = 1 (:func:`~.conic.default_scale`) and the KKT
+#: polish afterwards, the default solves every case we tried in its initial
+#: KKT solve (robot with R from 1e-8 I to 1e12 I, singular KKT matrices,
+#: the mass-spring-damper up to T = 80), whereas 1e-12 first diverged at
+#: T = 80 (stopped by the watch at iteration 7, 17-19 s on the shared
+#: machine, before the fallback; 11 s in all with the default first) and
+#: failed numerically on singular KKT matrices.  1e-12 remains the fallback for a default attempt that
+#: stalls.  Every attempt is status-checked; the result records each.
+CLARABEL_ATTEMPTS = ({}, {"static_regularization_constant": 1e-12})
 
 #: Clarabel statuses after which the next attempt is tried (accuracy, not infeasibility).
 RETRY_STATUSES = ("AlmostSolved", "MaxIterations", "MaxTime", "NumericalError",
@@ -218,6 +221,7 @@ def solve_clarabel(
     progress: ProgressCallback | None = None,
     route: str = "clarabel",
     extra: str = "cvxpy",
+    t0: float | None = None,
 ) -> ConicSolution:
     """Solve conic data with Clarabel, trying :data:`CLARABEL_ATTEMPTS` in turn.
 
@@ -233,6 +237,8 @@ def solve_clarabel(
         Name used in events and messages.
     extra : str
         The lqgf-opt extra named if clarabel is missing.
+    t0 : float, optional
+        ``time.perf_counter()`` at the start of the route (for the events' elapsed time).
 
     Returns
     -------
@@ -263,7 +269,8 @@ def solve_clarabel(
     plan = attempt_options(options)
     statuses: list[str] = []
     reasons: list[str] = []
-    t0 = time.perf_counter()
+    t_start = time.perf_counter()
+    t0 = t_start if t0 is None else t0
     sol = solver = None
     opts: dict = {}
     for i, opts in enumerate(plan, start=1):
@@ -280,7 +287,7 @@ def solve_clarabel(
         reasons.append(watch.diverged)
         if status == "Solved" or status not in RETRY_STATUSES:
             break
-    solve_s = time.perf_counter() - t0
+    solve_s = time.perf_counter() - t_start
     status = statuses[-1]
     x = np.asarray(sol.x, dtype=float)
     y = np.asarray(sol.z, dtype=float) / data.scale

@@ -32,6 +32,7 @@ from ..exceptions import ValidationError
 
 __all__ = [
     "CONE_KINDS", "STATUSES", "Cone", "ConicData", "ConicSolution", "Block", "conic_residuals",
+    "default_scale",
 ]
 
 #: Cone kinds of :class:`Cone`.
@@ -267,6 +268,18 @@ class ConicSolution:
     @property
     def optimal(self) -> bool:
         return self.status == "optimal"
+
+
+def default_scale(P: sp.spmatrix) -> float:
+    """The objective scaling of the program's data: ``1 / max|P|`` (1 for ``P = 0``).
+
+    Every modelling layer uses it, so all routes hand their solvers the same
+    normalised weights (Clarabel then solves R = 1e8 I on the robot, which
+    fails with NumericalError unscaled).
+    """
+    P = sp.csc_matrix(P)
+    top = float(abs(P).max()) if P.nnz else 0.0
+    return 1.0 / top if top > 0 and np.isfinite(top) else 1.0
 
 
 def _soc_distance(s: np.ndarray) -> float:

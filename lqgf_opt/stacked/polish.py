@@ -139,7 +139,10 @@ def polish_kkt(
         return PolishOutcome(x=x, y=y, applied=False, skipped="the data has inequality or cone rows",
                              before=before, after=before, total_s=time.perf_counter() - t0)
     nc, nx = data.shape
-    P, A = data.P, data.A
+    # the refinement runs on the scaled problem (the solvers' weights), so
+    # that d is small against the weights whatever their units
+    sc = data.scale
+    P, A = data.P * sc, data.A
     dP = regularization * max(float(abs(P).max()) if P.nnz else 1.0, 1.0)
     K = sp.bmat([[P, A.T], [A, None]], format="csc")
     Kd = sp.bmat([[P + dP * sp.identity(nx), A.T], [A, -regularization * sp.identity(nc)]], format="csc")
@@ -152,8 +155,8 @@ def polish_kkt(
         return PolishOutcome(x=x, y=y, applied=False, skipped=f"factorisation failed: {exc}",
                              before=before, after=before, total_s=time.perf_counter() - t0)
     factor_s = time.perf_counter() - t1
-    rhs = np.concatenate([-data.q, data.b])
-    v = np.concatenate([x, y0])
+    rhs = np.concatenate([-data.q * sc, data.b])
+    v = np.concatenate([x, y0 * sc])
     best_v, best = v.copy(), _score(before)
     history = [best]
     steps = 0
@@ -162,7 +165,7 @@ def polish_kkt(
         v = v + lu.solve(r)
         if not np.all(np.isfinite(v)):
             break
-        score = _score(conic_residuals(data, v[:nx], v[nx:]))
+        score = _score(conic_residuals(data, v[:nx], v[nx:] / sc))
         history.append(score)
         if score < best:
             improved = score < 0.5 * best
@@ -171,12 +174,12 @@ def polish_kkt(
                 break
         elif steps >= 2:
             break
-    after = conic_residuals(data, best_v[:nx], best_v[nx:])
+    after = conic_residuals(data, best_v[:nx], best_v[nx:] / sc)
     applied = _score(after) <= _score(before) and not np.array_equal(best_v[:nx], x)
     if not applied:
         after = before
     return PolishOutcome(
-        x=best_v[:nx] if applied else x, y=best_v[nx:] if applied else y, applied=applied, skipped="",
+        x=best_v[:nx] if applied else x, y=best_v[nx:] / sc if applied else y, applied=applied, skipped="",
         before=before, after=after, steps=steps, factor_s=factor_s, total_s=time.perf_counter() - t0,
         factor_nnz=int(lu.L.nnz + lu.U.nnz), history=history,
     )

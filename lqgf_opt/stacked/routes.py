@@ -98,18 +98,19 @@ class Route:
         return model_cvxpy(st) if self.modelling == "cvxpy" else model_casadi(st)
 
     def solve(self, data: ConicData, options: dict | None = None, *,
-              progress: ProgressCallback | None = None) -> ConicSolution:
-        """``solve(data, options)`` of the route's solver backend."""
+              progress: ProgressCallback | None = None, t0: float | None = None) -> ConicSolution:
+        """``solve(data, options)`` of the route's solver backend (``t0``: route start, for events)."""
         kinds = data.cone_kinds - self.cones
         if kinds:
             raise ValidationError(f"route {self.name}: the solver does not take {sorted(kinds)} cones")
         if self.solver == "clarabel":
             from .clarabel_qp import solve_clarabel
 
-            return solve_clarabel(data, options, progress=progress, route=self.name, extra=self.extra)
+            return solve_clarabel(data, options, progress=progress, route=self.name, extra=self.extra, t0=t0)
         from .casadi_backend import solve_casadi_plugin
 
-        return solve_casadi_plugin(data, options, plugin=self.solver, progress=progress, route=self.name)
+        return solve_casadi_plugin(data, options, plugin=self.solver, progress=progress, route=self.name,
+                                   t0=t0)
 
     def missing(self) -> str | None:
         """None if the route's dependencies import, else the error message."""
@@ -242,8 +243,9 @@ def model_conic(prog: ConicData) -> Modelled:
     constraint per cone block (``==`` on zero cones, ``<=`` on nonnegative
     ones, ``cp.SOC`` on second-order ones); see
     :func:`.cvxpy_backend.conic_to_cvxpy`.  The data Clarabel receives are
-    CVXPY's compilation of these expressions; ``recover`` maps a solver
-    point back to ``z`` and to the multipliers of ``prog``'s rows.
+    CVXPY's compilation of these expressions (``prog.scale`` applied);
+    ``recover`` maps a solver point back to ``z`` and to the (unscaled)
+    multipliers of ``prog``'s rows.
     """
     import scipy.sparse as sp
 
@@ -276,7 +278,8 @@ def model_conic(prog: ConicData) -> Modelled:
         for c in cons:
             parts = c.dual_value if isinstance(c.dual_value, list) else [c.dual_value]
             duals.extend(np.atleast_1d(np.asarray(v, dtype=float)).ravel() for v in parts)
-        return zval, (np.concatenate(duals) if duals else np.zeros(0))
+        # CVXPY saw the scaled objective: its multipliers are scaled too
+        return zval, (np.concatenate(duals) / prog.scale if duals else np.zeros(0))
 
     return Modelled(data=solver_data, recover=recover, build_s=t2 - t1, timings={"compile_s": t2 - t1})
 
@@ -362,7 +365,7 @@ def solve_route(
     t0 = time.perf_counter()
     if modelled is None:
         modelled = r.model(st, progress, t0)
-    sol = r.solve(modelled.data, options, progress=progress)
+    sol = r.solve(modelled.data, options, progress=progress, t0=t0)
     certified = False
     pol = None
     if polish and sol.x is not None and (sol.optimal or (sol.status == "inaccurate"

@@ -284,18 +284,20 @@ class StackedStructure:
         ``minimise 1/2 z' P z`` with ``P = 2 H`` (so the objective is the
         expected cost ``z' H z``) subject to the equalities ``A_eq z = b_eq``
         (one zero cone).  Constraints on the responses are appended with
-        :meth:`ConicData.with_rows`.
+        :meth:`ConicData.with_rows`.  ``scale`` is
+        :func:`~.conic.default_scale` (``1 / max|P|``).
 
         Returns
         -------
         ConicData
         """
         if "conic" not in self._cache:
-            from .conic import ConicData
+            from .conic import ConicData, default_scale
 
             A, b = self.equality()
+            P = 2.0 * self.objective()
             self._cache["conic"] = ConicData.create(
-                2.0 * self.objective(), np.zeros(self.nz), A, b, [("zero", self.neq)],
+                P, np.zeros(self.nz), A, b, [("zero", self.neq)], scale=default_scale(P),
                 blocks=[("dynamics, purified outputs and policy", 0, self.neq)],
                 meta={"built_by": "structure"},
             )
