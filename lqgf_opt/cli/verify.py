@@ -48,6 +48,8 @@ def register(sub) -> None:
                    help="print one JSON object: verdict, programs, checks")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("--force", action="store_true",
+                   help="build the program even if its estimated peak memory exceeds the available memory")
     p.set_defaults(func=run)
 
 
@@ -73,7 +75,7 @@ def run(args) -> int:
         return refuse_verify(problem)
     report = crosscheck.verify(problem, [b for b in dict.fromkeys(b for b, _ in routes)],
                                solvers=list(dict.fromkeys(s for _, s in routes)),
-                               tolerances=tolerances, progress=args.progress)
+                               tolerances=tolerances, progress=args.progress, force=args.force)
     if args.json:
         print_json(report.to_json())
     else:

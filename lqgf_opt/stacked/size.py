@@ -33,16 +33,20 @@ __all__ = ["MEMORY_MODEL", "SizeEstimate", "available_memory", "check_size", "es
            "largest_horizon"]
 
 #: Bytes of peak resident memory per unit of each count, per modelling layer,
-#: plus a fixed base (the interpreter and imported libraries).  Fitted as an
-#: upper envelope of measured peak RSS (ru_maxrss of fresh processes) of
-#: build + solve + polish + read-off, and padded by 1.5x; see
-#: tests/test_stacked_size.py and benchmarks/bench_stacked.py.
-#: ``nnz``: nonzeros of A_eq plus P; ``dense``: entries of the dense
-#: response arrays read off the solution ((T+1) n Z + T m Z).
+#: plus a fixed base (the interpreter and imported libraries).  Measured as
+#: peak RSS (ru_maxrss of fresh processes: build, solve, polish, read-off;
+#: the casadi layer runs casadi/clarabel and casadi/piqp on one build) on
+#: the mass-spring-damper (T = 10..120) and the robot (T = 10..40), with
+#: probes: the cvxpy layer used 470-550 bytes per nonzero of A_eq plus P
+#: above ~130 MB, the casadi layer 520-570 above ~90 MB.  The coefficients
+#: below are about 1.5x the measured slopes, so that the estimate is an
+#: upper bound within a factor of 2 at every measured size
+#: (tests/test_stacked_size.py re-measures small sizes; the benchmark larger).
+#: ``nnz``: nonzeros of A_eq plus P; ``dense``: entries of the dense response
+#: arrays read off the solution ((T+1) n Z + T m Z), held in a few copies.
 MEMORY_MODEL = {
-    "cvxpy": {"base": 400e6, "nnz": 1200.0, "dense": 40.0},
-    "casadi": {"base": 400e6, "nnz": 2500.0, "dense": 40.0},
-    "structure": {"base": 250e6, "nnz": 600.0, "dense": 40.0},
+    "cvxpy": {"base": 150e6, "nnz": 800.0, "dense": 40.0},
+    "casadi": {"base": 120e6, "nnz": 850.0, "dense": 40.0},
 }
 
 #: Fraction of the available memory a run may plan to use.
@@ -109,6 +113,7 @@ class _Shape:
     pt: np.ndarray      # portion t
     ptau: np.ndarray    # portion tau
     pr: np.ndarray      # portion rank
+    nnz: dict           # largest nonzero count over the steps of A, B, C, Q, R
 
     @property
     def T(self) -> int:
@@ -123,6 +128,7 @@ class _Shape:
             rv=np.array([_rank(V) for V in s.V[: s.T]], dtype=np.int64),
             pt=np.asarray(f.t, dtype=np.int64), ptau=np.asarray(f.tau, dtype=np.int64),
             pr=np.array([_rank(C) for C in f.cov], dtype=np.int64),
+            nnz={key: int(max(np.count_nonzero(M) for M in getattr(s, key))) for key in ("A", "B", "C", "Q", "R")},
         )
 
     def at_horizon(self, T2: int) -> "_Shape":
@@ -140,7 +146,7 @@ class _Shape:
             ptau.append(ts - int(d))
             pr.append(np.full(ts.size, per_t, dtype=np.int64))
         cat = (lambda a: np.concatenate(a) if a else np.zeros(0, dtype=np.int64))
-        return _Shape(self.n, self.m, self.k, self.r0, ru, rv, cat(pt), cat(ptau), cat(pr))
+        return _Shape(self.n, self.m, self.k, self.r0, ru, rv, cat(pt), cat(ptau), cat(pr), self.nnz)
 
 
 def _counts(sh: _Shape, probes: bool) -> dict[str, int]:
@@ -171,10 +177,11 @@ def _counts(sh: _Shape, probes: bool) -> dict[str, int]:
     pairs = T * (T + 1) // 2
     nz = n * sum_x + m * sum_u + m * n * pairs + m * k * pairs
     neq = n * sum_x + m * n * pairs + m * sum_link
-    nnz_A = (n * sum_x + n * n * sum_prev_x + n * m * sum_prev_u           # dynamics
-             + m * n * pairs + m * n * n * (pairs - T) + m * k * n * pairs  # purified outputs
+    a = sh.nnz
+    nnz_A = (n * sum_x + a["A"] * sum_prev_x + a["B"] * sum_prev_u          # dynamics
+             + m * n * pairs + m * a["A"] * (pairs - T) + m * a["C"] * pairs  # purified outputs
              + m * sum_link + m * max(n, k) * sum_link)                      # policy links
-    nnz_P = n * n * sum_x + m * m * sum_u
+    nnz_P = a["Q"] * sum_x + a["R"] * sum_u
     dense = (T + 1) * n * Z + T * m * Z
     return {"T": T, "unknowns": nz, "equalities": neq, "nnz_A": nnz_A, "nnz_P": nnz_P,
             "columns": Z, "dense_entries": dense}
@@ -225,7 +232,7 @@ def estimate_size(problem: Problem, *, probes: bool = False, routes: Sequence[st
     if not isinstance(problem, Problem):
         raise ValidationError("estimate_size: expects a Problem")
     if backend is not None:
-        if backend not in MEMORY_MODEL or backend == "structure":
+        if backend not in MEMORY_MODEL:
             raise ValidationError(f"backend: must be 'cvxpy' or 'casadi', found {backend!r}")
         layers = [backend]
     else:

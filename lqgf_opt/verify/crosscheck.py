@@ -476,6 +476,7 @@ def verify(
     solution: Solution | None = None,
     tolerances: dict | None = None,
     progress: bool | None = False,
+    force: bool = False,
 ) -> VerifyReport:
     """Cross-check the closed form against the stacked program on one problem.
 
@@ -495,6 +496,9 @@ def verify(
         Overrides of :data:`TOLERANCES` (validated).
     progress : bool, optional
         A tqdm bar on stderr naming the stage; None: when stderr is a terminal.
+    force : bool
+        Skip the memory check (:func:`lqgf_opt.stacked.check_size`), which
+        otherwise refuses a program that would not fit in memory.
 
     Returns
     -------
@@ -507,6 +511,9 @@ def verify(
     ------
     ValidationError
         Unknown backend, solver or tolerance.
+    ProblemTooLargeError
+        The program's estimated peak memory exceeds the available memory
+        (the message names the largest horizon that fits), unless ``force``.
     MissingDependencyError
         A backend's optional dependency is missing.
 
@@ -520,6 +527,9 @@ def verify(
     if solvers is None and qp_solver is not None:
         solvers = ("clarabel", qp_solver)
     routes = select_routes(backends, solvers)
+    from lqgf_opt.stacked import check_size
+
+    check_size(problem, probes=True, routes=[f"{b}/{s}" for b, s in routes], force=force)
     tol = merge_tolerances(tolerances)
     labels = [f"{b}/{s}" for b, s in routes]
     casadi = any(b == "casadi" for b, _ in routes)
