@@ -8,16 +8,20 @@ Targets, on this 2-core machine:
 
 Also reported: the growth of build and solve time with T (25, 50, 100, robot
 matrices, H=5), the ratio to the closed-form solve, the cost of the probes
-(full N_0 and P), and the CasADi route.  What bounds the speed: Clarabel's
-sparse LDL factorisation of the KKT system (one factorisation, 0 IPM
-iterations for the equality-constrained QP) and CVXPY's canonicalisation.
+(full N_0 and P), the CasADi route, the KKT polish (residuals before and
+after, its seconds), Clarabel's attempts on the mass-spring-damper at
+T = 80 (issue 8.2) and the size estimate against measured peak RSS.  What
+bounds the speed: Clarabel's sparse LDL factorisation of the KKT system
+(one factorisation, 0 IPM iterations for the equality-constrained QP), the
+polish's SuperLU factorisation, and CVXPY's canonicalisation.
 
-Run:  python benchmarks/bench_stacked.py [--repeats 3]
+Run:  python benchmarks/bench_stacked.py [--repeats 3] [--skip-memory]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
 import subprocess
@@ -28,8 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from lqgf_opt import Forecast, LQGSystem, Problem, load_problem, solve
-from lqgf_opt.stacked import build_structure
+from lqgf_opt.model.problem import parse_problem
+from lqgf_opt.stacked import build_structure, estimate_size, solve_route
 from lqgf_opt.stacked.casadi_backend import solve_casadi
+from lqgf_opt.stacked.clarabel_qp import solve_clarabel
 from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,6 +103,7 @@ def peak_rss(path: Path, probes: bool) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-memory", action="store_true", help="skip the estimate-vs-RSS table")
     args = ap.parse_args()
     import casadi
     import clarabel
@@ -149,7 +156,96 @@ def main() -> None:
         print(f"  {r.label:<16s} build {r.build_s:6.2f} (shared) solve {r.solve_s:6.2f}  "
               f"|dJ|/J {abs(r.cost - J) / J:.1e}  primal res {r.residuals['primal']:.1e}")
     print(f"  total {total:.2f}")
+
+    polish_table()
+    attempts_at_80()
+    if not args.skip_memory:
+        memory_table()
     print("\nALL TARGETS MET" if ok else "\nTARGET MISSED")
+
+
+def msd(T: int, R: float = 0.1) -> Problem:
+    d = json.loads((EXAMPLES / "mass_spring_damper.json").read_text())
+    d["horizon"], d["system"]["R"] = T, R
+    return parse_problem(d)
+
+
+def polish_table() -> None:
+    print("\nKKT polish (program rows, relative residuals; one run each)")
+    print(f"  {'case':<22s} {'route':<16s} {'stationarity before':>20s} {'after':>9s} {'primal after':>13s} "
+          f"{'steps':>6s} {'polish s':>9s} {'solve s':>8s}")
+    for name, prob in [("msd T=30 R=0.1", msd(30)), ("msd T=30 R=0.01", msd(30, 0.01)),
+                       ("robot T=50 probes", load_problem(EXAMPLES / "robot.json"))]:
+        st = build_structure(prob, probes=name.endswith("probes"))
+        for route in ("cvxpy/clarabel", "casadi/clarabel", "casadi/piqp"):
+            r = solve_route(st, route)
+            p = r.stats["polish"]
+            print(f"  {name:<22s} {route:<16s} {p['before']['stationarity']:20.1e} {p['after']['stationarity']:9.1e} "
+                  f"{p['after']['primal']:13.1e} {p['steps']:6d} {p['total_s']:9.2f} {r.solve_s:8.2f}")
+
+
+def attempts_at_80() -> None:
+    """Clarabel on the T = 80 program: the attempt plan, and the old first attempt under the watch."""
+    import clarabel
+    import scipy.sparse as sp
+
+    from lqgf_opt.stacked.clarabel_qp import CLARABEL_TOLERANCES, DivergenceWatch, clarabel_settings
+
+    print("\nmass-spring-damper T=80 with probes (issue 8.2), structure data, Clarabel")
+    st = build_structure(msd(80), probes=True)
+    data = st.conic()
+    t0 = time.perf_counter()
+    sol = solve_clarabel(data)
+    print(f"  attempt plan (default regularisation first): {time.perf_counter() - t0:6.1f} s, "
+          f"attempts {list(sol.attempts)}, {sol.iterations} iterations")
+    for scaled in (True, False):
+        d = data if scaled else data.scaled(1.0)
+        settings = clarabel_settings(**{**CLARABEL_TOLERANCES, "static_regularization_constant": 1e-12})
+        solver = clarabel.DefaultSolver(sp.csc_matrix(sp.triu(d.P * d.scale)), d.q * d.scale, d.A, d.b,
+                                        [clarabel.ZeroConeT(d.shape[0])], settings)
+        watch = DivergenceWatch(None, "bench", time.perf_counter(), 1, 2)
+        solver.set_termination_callback(watch)
+        t0 = time.perf_counter()
+        out = solver.solve()
+        print(f"  regularisation 1e-12, {'scaled  ' if scaled else 'unscaled'} objective, watched: "
+              f"{time.perf_counter() - t0:6.1f} s, {out.status}, {out.iterations} iterations"
+              f"{'; ' + watch.diverged if watch.diverged else ''}")
+
+
+_RSS_CHILD = """
+import json, resource, sys
+from lqgf_opt.model.problem import parse_problem
+from lqgf_opt.stacked import build_structure, solve_route, estimate_size
+d = json.loads(sys.argv[1]); layer = sys.argv[2]
+p = parse_problem(d)
+st = build_structure(p, probes=True)
+if layer == "cvxpy":
+    solve_route(st, "cvxpy/clarabel")
+else:
+    from lqgf_opt.stacked.routes import model_casadi
+    m = model_casadi(st)
+    for name in ("casadi/clarabel", "casadi/piqp"):
+        solve_route(st, name, modelled=m)
+print(json.dumps({"rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                  "est": estimate_size(p, probes=True, backend=layer).bytes}))
+"""
+
+
+def memory_table() -> None:
+    print("\nsize estimate vs measured peak RSS (fresh process: build, solve, polish; probes)")
+    print(f"  {'problem':<10s} {'T':>4s} {'layer':<7s} {'unknowns':>10s} {'estimate MB':>12s} "
+          f"{'peak RSS MB':>12s} {'ratio':>6s}")
+    for file, T in [("mass_spring_damper.json", 20), ("mass_spring_damper.json", 60),
+                    ("mass_spring_damper.json", 100), ("robot.json", 20), ("robot.json", 40)]:
+        d = json.loads((EXAMPLES / file).read_text())
+        d["horizon"] = T
+        nz = estimate_size(parse_problem(d), probes=True).unknowns
+        for layer in ("cvxpy", "casadi"):
+            out = subprocess.run([sys.executable, "-c", _RSS_CHILD, json.dumps(d), layer],
+                                 capture_output=True, text=True, check=True, timeout=1800).stdout
+            r = json.loads(out.strip().splitlines()[-1])
+            print(f"  {file.split('.')[0][:10]:<10s} {T:4d} {layer:<7s} {nz:10,d} {r['est'] / 1e6:12.0f} "
+                  f"{r['rss'] / 1e6:12.0f} {r['est'] / r['rss']:6.2f}")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,8 @@ polished point is kept only if its residuals are no larger than the
 solver's: the residuals before and after are both reported.
 
 Data with other cones is not polished (the active set would have to be
-guessed); :func:`polish_kkt` says so in its ``skipped`` field.
+guessed), nor is a point already at round-off (:data:`POLISH_TARGET`);
+:func:`polish_kkt` says why in its ``skipped`` field.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import scipy.sparse as sp
 
 from .conic import ConicData, conic_residuals
 
-__all__ = ["POLISH_REGULARIZATION", "POLISH_MAX_STEPS", "PolishOutcome", "polish_kkt"]
+__all__ = ["POLISH_REGULARIZATION", "POLISH_MAX_STEPS", "POLISH_TARGET", "PolishOutcome", "polish_kkt"]
 
 #: ``d`` of the regularised factor.  Small against the weights of the
 #: program (1e-8 of max |P| and 1 for the equality block) so that each
@@ -48,6 +49,11 @@ POLISH_REGULARIZATION = 1e-8
 
 #: Upper bound on refinement steps (3 to 5 reach round-off in our trials).
 POLISH_MAX_STEPS = 20
+
+#: A point whose relative primal and stationarity residuals are both at most
+#: this is already at round-off: it is kept without factorising (on the robot
+#: with probes the factorisation alone takes 5-18 s on the shared machine).
+POLISH_TARGET = 1e-14
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +108,7 @@ def polish_kkt(
     *,
     regularization: float = POLISH_REGULARIZATION,
     max_steps: int = POLISH_MAX_STEPS,
+    target: float = POLISH_TARGET,
 ) -> PolishOutcome:
     """Refine a solution of an equality-constrained QP against its exact KKT system.
 
@@ -116,6 +123,8 @@ def polish_kkt(
     regularization : float
         ``d`` of the factorised matrix (relative to max |P| for the top block).
     max_steps : int
+    target : float
+        Residuals at which the input point is kept unpolished (:data:`POLISH_TARGET`).
 
     Returns
     -------
@@ -137,6 +146,9 @@ def polish_kkt(
     before = conic_residuals(data, x, y0)
     if not data.equality_only:
         return PolishOutcome(x=x, y=y, applied=False, skipped="the data has inequality or cone rows",
+                             before=before, after=before, total_s=time.perf_counter() - t0)
+    if y is not None and _score(before) <= target:
+        return PolishOutcome(x=x, y=y, applied=False, skipped=f"already at round-off (<= {target:.0e})",
                              before=before, after=before, total_s=time.perf_counter() - t0)
     nc, nx = data.shape
     # the refinement runs on the scaled problem (the solvers' weights), so
