@@ -89,7 +89,9 @@ probes = sys.argv[2] == '1'
 t0 = time.perf_counter()
 res = solve_cvxpy(build_structure(load_problem(sys.argv[1]), probes=probes))
 dt = time.perf_counter() - t0
-print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+hwm = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")]
+# VmHWM is this process's own peak; ru_maxrss can carry the parent's across fork + exec
+print(dt, (hwm[0] if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024.0)
 """
 
 
@@ -226,7 +228,17 @@ else:
     m = model_casadi(st)
     for name in ("casadi/clarabel", "casadi/piqp"):
         solve_route(st, name, modelled=m)
-print(json.dumps({"rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+def peak():
+    # VmHWM: the high-water mark of this process's own memory map (ru_maxrss
+    # can carry the parent's peak across fork + exec)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"rss": peak(),
                   "est": estimate_size(p, probes=True, backend=layer).bytes}))
 """
 

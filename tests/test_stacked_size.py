@@ -96,7 +96,17 @@ else:
     m = model_casadi(st)
     for name in ("casadi/clarabel", "casadi/piqp"):
         solve_route(st, name, modelled=m)
-print(json.dumps({"rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+def peak():
+    # VmHWM: the high-water mark of this process's own memory map (ru_maxrss
+    # can carry the parent's peak across fork + exec)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"rss": peak(),
                   "est": estimate_size(p, probes=True, backend=layer).bytes}))
 """
 

@@ -5,9 +5,9 @@ square roots and the reveal times, so the number of unknowns ``nz``, of
 equality rows ``neq`` and an upper bound on the nonzeros of ``A_eq`` and
 ``P`` follow from sums over columns (no array of size T x columns is
 formed).  Peak memory is a linear model in those counts, per route, with
-coefficients measured as peak RSS of fresh processes
-(``tests/test_stacked_size.py`` checks the bound; the figures are in
-:data:`MEMORY_MODEL`).
+coefficients measured as peak RSS of fresh processes (C allocations of
+the solvers included; ``tests/test_stacked_size.py`` checks the bound, the
+figures are in :data:`MEMORY_MODEL`).
 
 :func:`check_size` compares the estimate with the available memory
 (``MemAvailable`` of ``/proc/meminfo``, else ``os.sysconf``) and raises
@@ -34,7 +34,7 @@ __all__ = ["MEMORY_MODEL", "SizeEstimate", "available_memory", "check_size", "es
 
 #: Bytes of peak resident memory per unit of each count, per modelling layer,
 #: plus a fixed base (the interpreter and imported libraries).  Measured as
-#: peak RSS (ru_maxrss of fresh processes: build, solve, polish, read-off;
+#: peak RSS (VmHWM of fresh processes: build, solve, polish, read-off;
 #: the casadi layer runs casadi/clarabel and casadi/piqp on one build) on
 #: the mass-spring-damper (T = 10..120) and the robot (T = 10..40), with
 #: probes: the cvxpy layer used 470-550 bytes per nonzero of A_eq plus P
