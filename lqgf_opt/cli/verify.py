@@ -46,10 +46,10 @@ def register(sub) -> None:
                    help="override a tolerance (repeatable); names: " + ", ".join(TOLERANCES))
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: verdict, programs, checks")
+    p.add_argument("--force", action="store_true",
+                   help="build the program even if its estimated memory does not fit (default: refuse, exit 2)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
-    p.add_argument("--force", action="store_true",
-                   help="build the program even if its estimated peak memory exceeds the available memory")
     p.set_defaults(func=run)
 
 

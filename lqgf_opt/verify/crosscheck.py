@@ -45,7 +45,7 @@ from __future__ import annotations
 import sys
 import time
 from itertools import combinations
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -57,7 +57,7 @@ from lqgf_opt.model.problem import Problem
 from lqgf_opt.stacked import BACKENDS, StackedResult, build_structure
 
 from .attribution import attribute
-from .checks import CLOSED_FORM, PAIR, PROGRAM, ROUTE, Check, law_errors, ratio
+from .checks import PAIR, PROGRAM, ROUTE, Check, law_errors, ratio
 from .closed_loop import ClosedLoopResponses, closed_loop_responses
 from .forecast_check import forecast_checks
 from .policy_check import law_columns, policy_u_responses
@@ -279,33 +279,39 @@ def compare(
 
 def _value_checks(res: StackedResult, classical: StackedResult | None, sol: Solution, tol: dict,
                   S: float, error: str = "") -> list[Check]:
-    """Eq. 12 and the value decomposition, from the program's own numbers."""
+    """Eq. 12 and the value decomposition, from the program's own numbers.
+
+    ``classical`` is the same route's solve of the program with the forecast
+    ignored (None if it failed, with ``error``).
+    """
     label = res.label
     kw = dict(scope=ROUTE, routes=(label,))
     fc = res.structure.forecast
     c = sol.cost
-    names = (f"classical: {label} forecast ignored vs Eq. 12",
-             f"value: {label} value_control vs tr((P_(t+1) - N0) hat-W)",
-             f"value: {label} value_filter vs the programs")
-    out = [Check.upper(f"status: {label} classical program", None if classical is None else 0.0, 0.0,
-                       error or "solved", **kw)]
+    base = max(abs(float(c.total)), COST_FLOOR * S) if S > 0 else 0.0
     if res.P is not None and res.N0 is not None and fc.K:
         vc = float(np.einsum("kij,kji->", res.P[fc.t + 1] - res.N0, fc.cov))
     else:
         vc = 0.0 if fc.K == 0 else None
-    base = max(abs(float(c.total)), COST_FLOOR * S)
-    out.append(Check.upper(names[1], None if vc is None else ratio(abs(vc - c.value_control), base),
-                           tol["value"], "" if vc is None else f"program {vc:.12g}", **kw))
+    missing = "the classical program did not solve"
     if classical is None:
-        out.append(Check.upper(names[0], None, tol["classical"], "the classical program did not solve", **kw))
-        out.append(Check.upper(names[2], None, tol["value"], "the classical program did not solve", **kw))
-        return out
-    out.append(Check.upper(names[0], _cost_err(classical.cost, c.classical, S), tol["classical"],
-                           f"program {classical.cost:.12g}", **kw))
-    vf = None if vc is None else float(classical.cost - res.cost - vc)
-    out.append(Check.upper(names[2], None if vf is None else ratio(abs(vf - c.value_filter), base),
-                           tol["value"], "" if vf is None else f"program {vf:.12g}", **kw))
-    return out[:1] + [out[2], out[1], out[3]]
+        cl_val = cl_detail = vf = None
+    else:
+        cl_val = _cost_err(classical.cost, c.classical, S)
+        cl_detail = f"program {classical.cost:.12g}"
+        vf = None if vc is None else float(classical.cost - res.cost - vc)
+    return [
+        Check.upper(f"status: {label} classical program", None if classical is None else 0.0, 0.0,
+                    error or "solved", **kw),
+        Check.upper(f"classical: {label} forecast ignored vs Eq. 12", cl_val, tol["classical"],
+                    cl_detail or missing, **kw),
+        Check.upper(f"value: {label} value_control vs tr((P_(t+1) - N0) hat-W)",
+                    None if vc is None else ratio(abs(vc - c.value_control), base), tol["value"],
+                    "needs probes" if vc is None else f"program {vc:.12g}", **kw),
+        Check.upper(f"value: {label} value_filter vs the programs",
+                    None if vf is None else ratio(abs(vf - c.value_filter), base), tol["value"],
+                    missing if classical is None else f"program {vf:.12g}", **kw),
+    ]
 
 
 def _pair_checks(a: StackedResult, b: StackedResult, tol: dict, S: float) -> list[Check]:
@@ -385,14 +391,19 @@ def select_routes(backends: str | Iterable[str] = "all",
     return routes
 
 
-def _solve_route(backend: str, solver: str, st, qp=None) -> StackedResult:
-    if backend == "cvxpy":
-        from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
+def _solve_route(backend: str, solver: str, st, modelled=None, progress=None) -> StackedResult:
+    """One route of the stacked contract (:func:`lqgf_opt.stacked.solve_route`, KKT polish on)."""
+    from lqgf_opt.stacked import solve_route
 
-        return solve_cvxpy(st)
-    from lqgf_opt.stacked.casadi_backend import solve_casadi
+    return solve_route(st, f"{backend}/{solver}", modelled=modelled, progress=progress)
 
-    return solve_casadi(st, (solver,), qp=qp)[0]
+
+def _model(layer: str, st, progress=None):
+    """The modelling layer's data, built once and shared by its routes."""
+    from lqgf_opt.stacked import get_route
+
+    name = next(r for r in ("cvxpy/clarabel", "casadi/clarabel") if r.startswith(layer + "/"))
+    return get_route(name).model(st, progress)
 
 
 class _Progress:
@@ -414,6 +425,12 @@ class _Progress:
     def stage(self, text: str) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(text, refresh=True)
+
+    def event(self, ev) -> None:
+        """Callback for the stacked routes' :class:`~lqgf_opt.stacked.ProgressEvent` s."""
+        if self.bar is not None:
+            att = f" attempt {ev.attempt}/{ev.attempts}" if ev.attempt else ""
+            self.bar.set_postfix_str(f"{ev.route} {ev.stage}{att} {ev.message}"[:80], refresh=True)
 
     def done(self) -> None:
         if self.bar is not None:
@@ -495,10 +512,11 @@ def verify(
     tolerances : dict, optional
         Overrides of :data:`TOLERANCES` (validated).
     progress : bool, optional
-        A tqdm bar on stderr naming the stage; None: when stderr is a terminal.
+        A tqdm bar on stderr naming the stage (and the routes' build, solve,
+        attempt and polish events); None: when stderr is a terminal.
     force : bool
-        Skip the memory check (:func:`lqgf_opt.stacked.check_size`), which
-        otherwise refuses a program that would not fit in memory.
+        Build the program even when its estimated peak memory does not fit
+        (:func:`lqgf_opt.stacked.check_size`).
 
     Returns
     -------
@@ -512,8 +530,8 @@ def verify(
     ValidationError
         Unknown backend, solver or tolerance.
     ProblemTooLargeError
-        The program's estimated peak memory exceeds the available memory
-        (the message names the largest horizon that fits), unless ``force``.
+        The program would not fit in memory (the message names the largest
+        horizon that fits), unless ``force``.
     MissingDependencyError
         A backend's optional dependency is missing.
 
@@ -527,12 +545,12 @@ def verify(
     if solvers is None and qp_solver is not None:
         solvers = ("clarabel", qp_solver)
     routes = select_routes(backends, solvers)
-    from lqgf_opt.stacked import check_size
-
-    check_size(problem, probes=True, routes=[f"{b}/{s}" for b, s in routes], force=force)
     tol = merge_tolerances(tolerances)
     labels = [f"{b}/{s}" for b, s in routes]
     casadi = any(b == "casadi" for b, _ in routes)
+    from lqgf_opt.stacked import check_size
+
+    check_size(problem, probes=True, routes=labels, force=force)
     bar = _Progress(3 + 2 * len(routes) + 2 * casadi, progress, problem.name or "problem")
     try:
         bar.stage("closed form")
@@ -551,25 +569,25 @@ def verify(
         programs: list[ProgramRecord] = []
         results: list[StackedResult] = []
         route_checks: list[Check] = []
-        qp = qp_cl = None
+        models: dict[tuple[str, bool], object] = {}
         if casadi:
-            from lqgf_opt.stacked.casadi_backend import build_casadi, compare_with_structure
+            from lqgf_opt.stacked.casadi_backend import compare_with_structure
 
             bar.stage("casadi: building")
-            qp = build_casadi(st)
-            diff = compare_with_structure(st, qp)
+            models["casadi", False] = _model("casadi", st, bar.event)
+            diff = compare_with_structure(st, models["casadi", False].data)
             worst = max(diff, key=diff.get)
             casadi_labels = tuple(lab for lab in labels if lab.startswith("casadi/"))
             checks.append(Check.upper("qp data: casadi vs vectorised assembly", diff[worst], tol["qp_data"],
                                       f"worst in {worst}", scope=PROGRAM, routes=casadi_labels))
             bar.done()
             bar.stage("casadi: building the classical program")
-            qp_cl = build_casadi(st_cl)
+            models["casadi", True] = _model("casadi", st_cl, bar.event)
             bar.done()
         for (backend, solver), label in zip(routes, labels):
             bar.stage(f"{label}: solving")
             try:
-                res = _solve_route(backend, solver, st, qp)
+                res = _solve_route(backend, solver, st, models.get((backend, False)), bar.event)
             except SolverError as exc:
                 programs.append(ProgramRecord(backend=backend, solver=solver, cost=None, status=f"failed: {exc}"))
                 route_checks.append(Check.upper(f"status: {label}", None, 0.0, str(exc), scope=ROUTE,
@@ -585,7 +603,7 @@ def verify(
             route_checks.extend(compare(res, sol, law_ref, tol, scale=S))
             bar.stage(f"{label}: classical program")
             try:
-                res_cl, err = _solve_route(backend, solver, st_cl, qp_cl), ""
+                res_cl, err = _solve_route(backend, solver, st_cl, models.get((backend, True)), bar.event), ""
             except SolverError as exc:
                 res_cl, err = None, str(exc)
             route_checks.extend(_value_checks(res, res_cl, sol, tol, S, err))

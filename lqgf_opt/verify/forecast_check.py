@@ -22,7 +22,7 @@ import numpy as np
 
 from lqgf_opt.model.forecast import Forecast
 
-from .checks import CLOSED_FORM, Check, ratio
+from .checks import Check, ratio
 
 __all__ = ["forecast_checks", "model_total"]
 
@@ -76,7 +76,7 @@ def forecast_checks(fc: Forecast, tol: float) -> list[Check]:
     >>> all(c.passed for c in forecast_checks(fc, 1e-12))
     True
     """
-    T, n = fc.T, fc.n
+    T = fc.T
     W = model_total(fc)
     sc = _scale(W)
     t, tau, cov = np.asarray(fc.t), np.asarray(fc.tau), np.asarray(fc.cov)
