@@ -51,13 +51,23 @@ class FilterResult:
 
 def _update_singular(Sp: np.ndarray, C: np.ndarray, V: np.ndarray, tol: float):
     """Measurement update with a pseudo-inverse of the innovation covariance."""
+    # This path runs when the innovation covariance is not numerically positive
+    # definite, which is also when round-off can have left Sigma_{t|t-1} slightly
+    # indefinite: an exact output makes Sigma_t zero up to round-off, and an
+    # unstable A_t amplifies its negative part step after step unless it is
+    # removed.  A covariance is PSD, so its round-off eigenvalues are clipped.
+    lam, U = np.linalg.eigh(0.5 * (Sp + Sp.T))
+    if lam[0] < 0.0:
+        Sp = (U * np.clip(lam, 0.0, None)) @ U.T
     CSp = C @ Sp
     Sy = CSp @ C.T + V
     s, U = np.linalg.eigh(0.5 * (Sy + Sy.T))
-    keep = s > max(tol, INNOVATION_RTOL * s[-1])
+    # Subnormal eigenvalues have lost their relative precision: they are zeros.
+    keep = s > max(tol, INNOVATION_RTOL * s[-1], np.finfo(s.dtype).tiny)
     if np.any(keep):
         Uk = U[:, keep]
-        L = (CSp.T @ Uk) @ (Uk.T / s[keep, None])
+        # scale the (equally small) numerator first: 1/s alone can overflow
+        L = ((CSp.T @ Uk) / s[keep]) @ Uk.T
     else:
         L = np.zeros((Sp.shape[0], C.shape[0]))
     IKC = np.eye(Sp.shape[0]) - L @ C
