@@ -384,8 +384,10 @@ def _local_loop(task, payload: bytes, batcher: _Batcher, workers: int, sink: _Si
             if broken:
                 pool.shutdown(wait=True, cancel_futures=True)
                 pool = _new_pool(payload, workers)
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)  # interrupted: do not wait for running batches
+        raise
+    pool.shutdown(wait=True)  # idle workers exit at once; waiting reaps them
 
 
 # ---------------------------------------------------------------------- Dask
