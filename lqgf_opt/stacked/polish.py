@@ -26,7 +26,8 @@ polished point is kept only if its residuals are no larger than the
 solver's: the residuals before and after are both reported.
 
 Data with other cones is not polished (the active set would have to be
-guessed); :func:`polish_kkt` says so in its ``skipped`` field.
+guessed), nor is a point already at round-off (:data:`POLISH_TARGET`);
+:func:`polish_kkt` says why in its ``skipped`` field.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import scipy.sparse as sp
 
 from .conic import ConicData, conic_residuals
 
-__all__ = ["POLISH_REGULARIZATION", "POLISH_MAX_STEPS", "PolishOutcome", "polish_kkt"]
+__all__ = ["POLISH_REGULARIZATION", "POLISH_MAX_STEPS", "POLISH_TARGET", "PolishOutcome", "polish_kkt"]
 
 #: ``d`` of the regularised factor.  Small against the weights of the
 #: program (1e-8 of max |P| and 1 for the equality block) so that each
@@ -48,6 +49,11 @@ POLISH_REGULARIZATION = 1e-8
 
 #: Upper bound on refinement steps (3 to 5 reach round-off in our trials).
 POLISH_MAX_STEPS = 20
+
+#: A point whose relative primal and stationarity residuals are both at most
+#: this is already at round-off: it is kept without factorising (on the robot
+#: with probes the factorisation alone takes 5-18 s on the shared machine).
+POLISH_TARGET = 1e-14
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +108,7 @@ def polish_kkt(
     *,
     regularization: float = POLISH_REGULARIZATION,
     max_steps: int = POLISH_MAX_STEPS,
+    target: float = POLISH_TARGET,
 ) -> PolishOutcome:
     """Refine a solution of an equality-constrained QP against its exact KKT system.
 
@@ -116,6 +123,8 @@ def polish_kkt(
     regularization : float
         ``d`` of the factorised matrix (relative to max |P| for the top block).
     max_steps : int
+    target : float
+        Residuals at which the input point is kept unpolished (:data:`POLISH_TARGET`).
 
     Returns
     -------
@@ -138,8 +147,14 @@ def polish_kkt(
     if not data.equality_only:
         return PolishOutcome(x=x, y=y, applied=False, skipped="the data has inequality or cone rows",
                              before=before, after=before, total_s=time.perf_counter() - t0)
+    if y is not None and _score(before) <= target:
+        return PolishOutcome(x=x, y=y, applied=False, skipped=f"already at round-off (<= {target:.0e})",
+                             before=before, after=before, total_s=time.perf_counter() - t0)
     nc, nx = data.shape
-    P, A = data.P, data.A
+    # the refinement runs on the scaled problem (the solvers' weights), so
+    # that d is small against the weights whatever their units
+    sc = data.scale
+    P, A = data.P * sc, data.A
     dP = regularization * max(float(abs(P).max()) if P.nnz else 1.0, 1.0)
     K = sp.bmat([[P, A.T], [A, None]], format="csc")
     Kd = sp.bmat([[P + dP * sp.identity(nx), A.T], [A, -regularization * sp.identity(nc)]], format="csc")
@@ -152,8 +167,8 @@ def polish_kkt(
         return PolishOutcome(x=x, y=y, applied=False, skipped=f"factorisation failed: {exc}",
                              before=before, after=before, total_s=time.perf_counter() - t0)
     factor_s = time.perf_counter() - t1
-    rhs = np.concatenate([-data.q, data.b])
-    v = np.concatenate([x, y0])
+    rhs = np.concatenate([-data.q * sc, data.b])
+    v = np.concatenate([x, y0 * sc])
     best_v, best = v.copy(), _score(before)
     history = [best]
     steps = 0
@@ -162,7 +177,7 @@ def polish_kkt(
         v = v + lu.solve(r)
         if not np.all(np.isfinite(v)):
             break
-        score = _score(conic_residuals(data, v[:nx], v[nx:]))
+        score = _score(conic_residuals(data, v[:nx], v[nx:] / sc))
         history.append(score)
         if score < best:
             improved = score < 0.5 * best
@@ -171,12 +186,12 @@ def polish_kkt(
                 break
         elif steps >= 2:
             break
-    after = conic_residuals(data, best_v[:nx], best_v[nx:])
+    after = conic_residuals(data, best_v[:nx], best_v[nx:] / sc)
     applied = _score(after) <= _score(before) and not np.array_equal(best_v[:nx], x)
     if not applied:
         after = before
     return PolishOutcome(
-        x=best_v[:nx] if applied else x, y=best_v[nx:] if applied else y, applied=applied, skipped="",
+        x=best_v[:nx] if applied else x, y=best_v[nx:] / sc if applied else y, applied=applied, skipped="",
         before=before, after=after, steps=steps, factor_s=factor_s, total_s=time.perf_counter() - t0,
         factor_nnz=int(lu.L.nnz + lu.U.nnz), history=history,
     )
