@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -117,6 +118,9 @@ def test_means_in_problem_files_round_trip(tmp_path):
     ("x0_mean", [1, 2], DimensionError, "system.x0_mean: expected a vector of length 4"),
     ("x0_mean", [1, 2, "a", 0], ValidationError, "system.x0_mean"),
     ("x0_mean", [1, 2, None, 0], ValidationError, "system.x0_mean"),
+    # a numeric string is not silently converted, as in every matrix field
+    ("x0_mean", [1, 2, "0.1", 0], ValidationError, "system.x0_mean: entry (2,) is the string '0.1'"),
+    ("w_mean", [[0, 0, True, 0]] * 50, ValidationError, "system.w_mean: entry (0, 2) is a boolean"),
     ("w_mean", [[0, 0, 0, 0]] * 3, DimensionError, "system.w_mean: a per-step list must have 50"),
     ("w_mean", [[0, 0, 0]] * 50, DimensionError, "system.w_mean[0]: expected a vector of length 4"),
     ("x0_mean", True, ValidationError, "system.x0_mean: expected a number or a vector"),
@@ -124,7 +128,7 @@ def test_means_in_problem_files_round_trip(tmp_path):
 def test_bad_means_name_the_field(field, value, err, fragment):
     data = json.loads(open("examples/robot.json").read())
     data["system"][field] = value
-    with pytest.raises(err, match=fragment.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(err, match=re.escape(fragment)):
         parse_problem(data)
 
 

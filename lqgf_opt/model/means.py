@@ -8,12 +8,12 @@ else in the model keeps mean zero.  See ``docs/theory.md`` (known means).
 
 from __future__ import annotations
 
-import numbers
 from typing import Any
 
 import numpy as np
 
 from ..exceptions import DimensionError, ValidationError
+from ._validate import as_number_array
 
 __all__ = ["as_vector", "mean_sequence"]
 
@@ -21,14 +21,9 @@ __all__ = ["as_vector", "mean_sequence"]
 def _array(value: Any, name: str) -> np.ndarray:
     if isinstance(value, bool):
         raise ValidationError(f"{name}: expected a number or a vector, found a boolean")
-    if isinstance(value, numbers.Real):
-        return np.array([float(value)])
-    if isinstance(value, (list, tuple)) and any(isinstance(v, bool) for v in value):
-        raise ValidationError(f"{name}: expected numbers, found a boolean")
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"{name}: expected a vector of numbers; {exc}") from None
+    # the same strict conversion as every matrix field: strings, booleans,
+    # null and complex entries are errors naming the entry
+    return np.atleast_1d(as_number_array(value, name, max_ndim=2))
 
 
 def _finite(arr: np.ndarray, name: str) -> None:
