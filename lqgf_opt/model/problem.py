@@ -40,7 +40,7 @@ from .forecast import FORECAST_MODELS, Forecast
 from .stationary import INFINITE, StationarySystem, is_infinite
 from .system import LQGSystem
 
-__all__ = ["Problem", "as_problem", "load_problem", "parse_problem"]
+__all__ = ["Problem", "as_problem", "load_problem", "parse_problem", "read_data_file"]
 
 _TOP_KEYS = {"horizon", "system", "forecast", "name", "description", "constraints"}
 _SYSTEM_KEYS = {"A", "B", "C", "Q", "R", "X", "V", "QT", "x0_mean", "w_mean"}
@@ -260,19 +260,19 @@ def _parse_stationary(top: Mapping[str, Any]) -> Problem:
     return Problem(system, forecast, top.get("name", ""), top.get("description", ""))
 
 
-def load_problem(path: str | Path) -> Problem:
-    """Read a ``.json`` or ``.toml`` problem file.
+def read_data_file(path: str | Path) -> tuple[Any, bytes]:
+    """Decode a JSON or TOML file (by its suffix) into Python data.
 
-    Raises
-    ------
-    ProblemFileError
-        The file is missing, unreadable, not valid JSON/TOML, or has bad keys.
-    DimensionError, ValidationError, ForecastError
-        Invalid contents.
+    Problem files and the files that refer to them (sweep specs) are read the
+    same way: UTF-8 only, a key repeated in one JSON object is an error, and
+    every failure is a :class:`ProblemFileError` naming the file.
 
-    Examples
-    --------
-    >>> prob = load_problem("examples/scalar_R1.json")  # doctest: +SKIP
+    Returns
+    -------
+    data : Any
+        The decoded document.
+    raw : bytes
+        The file's bytes (hashed by callers that must detect a changed file).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -294,7 +294,26 @@ def load_problem(path: str | Path) -> Problem:
     except _DuplicateKey as exc:
         raise ProblemFileError(f"{path}: key {exc.args[0]!r} appears twice in one object") from None
     except RecursionError:
-        raise ProblemFileError(f"{path}: nested too deeply to be a problem file") from None
+        raise ProblemFileError(f"{path}: nested too deeply to be read") from None
+    return data, raw
+
+
+def load_problem(path: str | Path) -> Problem:
+    """Read a ``.json`` or ``.toml`` problem file.
+
+    Raises
+    ------
+    ProblemFileError
+        The file is missing, unreadable, not valid JSON/TOML, or has bad keys.
+    DimensionError, ValidationError, ForecastError
+        Invalid contents.
+
+    Examples
+    --------
+    >>> prob = load_problem("examples/scalar_R1.json")  # doctest: +SKIP
+    """
+    path = Path(path)
+    data, _ = read_data_file(path)
     try:
         return parse_problem(data)
     except RecursionError:  # a file nested just below the decoder's limit

@@ -42,12 +42,12 @@ import hashlib
 import json
 import math
 import numbers
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from ..exceptions import ProblemFileError, ValidationError
+from ..model.problem import read_data_file
 
 __all__ = [
     "COMPUTE", "MAX_POINTS", "SweepSpec", "load_spec", "parse_spec", "apply_overrides",
@@ -308,25 +308,6 @@ def _count(grid, points, seeds) -> int:
     return n
 
 
-def _read(path: Path) -> Any:
-    suffix = path.suffix.lower()
-    if suffix not in (".json", ".toml"):
-        raise ProblemFileError(f"{path}: unsupported file type {suffix!r}; use .json or .toml")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ProblemFileError(f"{path}: cannot read file ({exc.strerror or exc})") from None
-    try:
-        text = raw.decode("utf-8")
-        return (json.loads(text) if suffix == ".json" else tomllib.loads(text)), raw
-    except UnicodeDecodeError as exc:
-        raise ProblemFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise ProblemFileError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemFileError(f"{path}: invalid TOML: {exc}") from None
-
-
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file (TOML or JSON) and its base problem file.
 
@@ -339,7 +320,7 @@ def load_spec(path: str | Path) -> SweepSpec:
         invalid option, or more than :data:`MAX_POINTS` points.
     """
     path = Path(path)
-    data, _ = _read(path)
+    data, _ = read_data_file(path)
     return parse_spec(data, base_dir=path.parent, source=str(path))
 
 
@@ -407,7 +388,7 @@ def parse_spec(data: Any, *, base_dir: str | Path = ".", source: str = "<spec>")
     if not problem_path.is_file():
         raise _fail(source, f"problem: {problem_path} does not exist (the path is relative to the "
                             "spec file's folder)")
-    base, raw = _read(problem_path)
+    base, raw = read_data_file(problem_path)
     if not isinstance(base, Mapping):
         raise _fail(source, f"problem: {problem_path} does not hold a table")
 
