@@ -38,7 +38,7 @@ import scipy.sparse as sp
 from ..model.constraints import ChanceConstraint
 from .casadi_backend import _casadi, _to_scipy, build_casadi
 from .constrained_program import ConicOutcome, ConicProgram, solve_conic_clarabel
-from .constraints import _direction, _slab_index, chance_kappa, mean_layout
+from .constraints import _slab_index, chance_plan, mean_layout
 from .structure import StackedStructure, psd_factor
 
 __all__ = ["build_conic_casadi", "solve_conic_casadi", "compare_conic"]
@@ -85,29 +85,13 @@ def build_conic_casadi(st: StackedStructure, constraints: Sequence, like: ConicP
     def zbar(signal, t):
         return xb[t] if signal == "x" else ub[t]
 
-    # the same grouping as constraint_rows, rebuilt from the constraints
-    groups: dict = {}
-    ginfo = []
-    plan = []
-    for pos, c in enumerate(constraints):
-        if not isinstance(c, ChanceConstraint):
-            continue
-        kappa = chance_kappa(c.risk)
-        d, rho = _direction(c.coefficients)
-        for t in c.steps:
-            g = -1
-            if kappa > 0 and _slab_index(st, c.signal, t).shape[1]:
-                key = (c.signal, int(t), d)
-                if key not in groups:
-                    groups[key] = len(ginfo)
-                    ginfo.append((c.signal, int(t), np.array(d)))
-                g = groups[key]
-            plan.append((c, int(t), kappa, abs(rho), g))
+    ginfo, plan = chance_plan(st, constraints)   # the grouping constraint_rows uses
     cone_expr = []
     for g, (signal, t, d) in enumerate(ginfo):
         Zt = slab_resp(signal, t)
         cone_expr.append(ca.vertcat(sig[g], ca.mtimes(DM(d.reshape(1, -1)), Zt).T))
-    for c, t, kappa, rho, g in plan:
+    for pos, t, kappa, rho, g in plan:
+        c = constraints[pos]
         e = c.bound - ca.mtimes(DM(c.coefficients.reshape(1, -1)), zbar(c.signal, t))
         if g >= 0:
             e = e - kappa * rho * sig[g]

@@ -187,6 +187,42 @@ def _direction(a: np.ndarray) -> tuple[tuple, float]:
     return tuple(np.round(d, 15).tolist()), norm
 
 
+def chance_plan(st: StackedStructure, constraints: Sequence) -> tuple[list, list]:
+    """The chance rows of both modelling routes, and the cones they share.
+
+    Chance constraints on the same signal, step and direction (the two sides
+    of a box) share one second-order cone: its auxiliary variable bounds the
+    norm of that direction's response.
+
+    Returns
+    -------
+    group_info : list of (signal, t, direction)
+        One entry per shared cone, in the order of its auxiliary variable.
+    plan : list of (pos, t, kappa, rho, group)
+        One entry per chance constraint and step: the constraint's position
+        in ``constraints``, Phi^{-1}(1 - risk), the norm of its coefficients
+        and its cone (-1: no random part, a plain inequality on the mean).
+    """
+    groups: dict[tuple, int] = {}
+    group_info: list[tuple[str, int, np.ndarray]] = []
+    plan = []
+    for pos, c in enumerate(constraints):
+        if not isinstance(c, ChanceConstraint):
+            continue
+        kappa = chance_kappa(c.risk)
+        d, rho = _direction(c.coefficients)
+        for t in c.steps:
+            g = -1
+            if kappa > 0 and _slab_index(st, c.signal, t).shape[1]:
+                key = (c.signal, int(t), d)
+                if key not in groups:
+                    groups[key] = len(group_info)
+                    group_info.append((c.signal, int(t), np.array(d)))
+                g = groups[key]
+            plan.append((pos, int(t), kappa, abs(rho), g))
+    return group_info, plan
+
+
 def constraint_rows(st: StackedStructure, constraints: Sequence) -> ConstraintRows:
     """Cone rows of every constraint (see the module docstring).
 
@@ -209,23 +245,7 @@ def constraint_rows(st: StackedStructure, constraints: Sequence) -> ConstraintRo
         Over ``v = [z; xbar; ubar; sigma]``; ``n_aux`` sigma variables.
     """
     lay = mean_layout(st)
-    groups: dict[tuple, int] = {}
-    group_info: list[tuple[str, int, np.ndarray]] = []
-    plan = []   # (pos, t, kappa, a, group or -1)
-    for pos, c in enumerate(constraints):
-        if not isinstance(c, ChanceConstraint):
-            continue
-        kappa = chance_kappa(c.risk)
-        d, rho = _direction(c.coefficients)
-        for t in c.steps:
-            g = -1
-            if kappa > 0 and _slab_index(st, c.signal, t).shape[1]:
-                key = (c.signal, int(t), d)
-                if key not in groups:
-                    groups[key] = len(group_info)
-                    group_info.append((c.signal, int(t), np.array(d)))
-                g = groups[key]
-            plan.append((pos, int(t), kappa, abs(rho), g))
+    group_info, plan = chance_plan(st, constraints)
     n_aux = len(group_info)
     nv = lay.nv + n_aux
     rows: list[np.ndarray] = []
