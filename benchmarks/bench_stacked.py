@@ -34,6 +34,7 @@ import numpy as np
 from lqgf_opt import Forecast, LQGSystem, Problem, load_problem, solve
 from lqgf_opt.model.problem import parse_problem
 from lqgf_opt.stacked import build_structure, estimate_size, solve_route
+from lqgf_opt.stacked.size import measure_peak_memory
 from lqgf_opt.stacked.casadi_backend import solve_casadi
 from lqgf_opt.stacked.clarabel_qp import solve_clarabel
 from lqgf_opt.stacked.cvxpy_backend import solve_cvxpy
@@ -214,35 +215,6 @@ def attempts_at_80() -> None:
               f"{'; ' + watch.diverged if watch.diverged else ''}")
 
 
-_RSS_CHILD = """
-import json, resource, sys
-from lqgf_opt.model.problem import parse_problem
-from lqgf_opt.stacked import build_structure, solve_route, estimate_size
-d = json.loads(sys.argv[1]); layer = sys.argv[2]
-p = parse_problem(d)
-st = build_structure(p, probes=True)
-if layer == "cvxpy":
-    solve_route(st, "cvxpy/clarabel")
-else:
-    from lqgf_opt.stacked.routes import model_casadi
-    m = model_casadi(st)
-    for name in ("casadi/clarabel", "casadi/piqp"):
-        solve_route(st, name, modelled=m)
-def peak():
-    # VmHWM: the high-water mark of this process's own memory map (ru_maxrss
-    # can carry the parent's peak across fork + exec)
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"rss": peak(),
-                  "est": estimate_size(p, probes=True, backend=layer).bytes}))
-"""
-
-
 def memory_table() -> None:
     print("\nsize estimate vs measured peak RSS (fresh process: build, solve, polish; probes)")
     print(f"  {'problem':<10s} {'T':>4s} {'layer':<7s} {'unknowns':>10s} {'estimate MB':>12s} "
@@ -253,11 +225,9 @@ def memory_table() -> None:
         d["horizon"] = T
         nz = estimate_size(parse_problem(d), probes=True).unknowns
         for layer in ("cvxpy", "casadi"):
-            out = subprocess.run([sys.executable, "-c", _RSS_CHILD, json.dumps(d), layer],
-                                 capture_output=True, text=True, check=True, timeout=1800).stdout
-            r = json.loads(out.strip().splitlines()[-1])
-            print(f"  {file.split('.')[0][:10]:<10s} {T:4d} {layer:<7s} {nz:10,d} {r['est'] / 1e6:12.0f} "
-                  f"{r['rss'] / 1e6:12.0f} {r['est'] / r['rss']:6.2f}")
+            est, rss = measure_peak_memory(d, layer)
+            print(f"  {file.split('.')[0][:10]:<10s} {T:4d} {layer:<7s} {nz:10,d} {est / 1e6:12.0f} "
+                  f"{rss / 1e6:12.0f} {est / rss:6.2f}")
 
 
 if __name__ == "__main__":

@@ -31,7 +31,8 @@ ALLOWED = {"lqgf_opt.model.system", "lqgf_opt.model.forecast", "lqgf_opt.model.p
 #: third-party and standard-library roots that may appear
 EXTERNAL_OK = {"numpy", "scipy", "cvxpy", "casadi", "clarabel", "__future__", "dataclasses",
                "typing", "time", "warnings", "numbers", "json", "tomllib", "pathlib", "math",
-               "functools", "itertools", "collections", "os", "sys", "types", "copy"}
+               "functools", "itertools", "collections", "os", "sys", "types", "copy",
+               "subprocess"}  # subprocess: size.measure_peak_memory runs the program in a child
 
 
 def _module_name(path: Path) -> str:

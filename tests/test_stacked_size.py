@@ -18,7 +18,7 @@ from conftest import EXAMPLES, ROOT, random_problem
 from lqgf_opt import ProblemTooLargeError, ValidationError
 from lqgf_opt.model.problem import parse_problem
 from lqgf_opt.stacked import build_structure, check_size, estimate_size
-from lqgf_opt.stacked.size import MEMORY_FRACTION, available_memory, largest_horizon
+from lqgf_opt.stacked.size import MEMORY_FRACTION, available_memory, largest_horizon, measure_peak_memory
 
 #: The estimate is an upper bound on measured peak RSS, at most this many times it.
 MEMORY_FACTOR = 3.0
@@ -82,42 +82,10 @@ def test_verify_refuses_a_horizon_of_2000_quickly(tmp_path):
     assert out.stdout == ""
 
 
-_CHILD = """
-import json, resource, sys
-from lqgf_opt.model.problem import parse_problem
-from lqgf_opt.stacked import build_structure, solve_route, estimate_size
-d = json.loads(sys.argv[1]); layer = sys.argv[2]
-p = parse_problem(d)
-st = build_structure(p, probes=True)
-if layer == "cvxpy":
-    solve_route(st, "cvxpy/clarabel")
-else:
-    from lqgf_opt.stacked.routes import model_casadi
-    m = model_casadi(st)
-    for name in ("casadi/clarabel", "casadi/piqp"):
-        solve_route(st, name, modelled=m)
-def peak():
-    # VmHWM: the high-water mark of this process's own memory map (ru_maxrss
-    # can carry the parent's peak across fork + exec)
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"rss": peak(),
-                  "est": estimate_size(p, probes=True, backend=layer).bytes}))
-"""
-
-
 def measure(T: int, layer: str, problem: str = "mass_spring_damper.json") -> tuple[int, int]:
     d = json.loads((EXAMPLES / problem).read_text())
     d["horizon"] = T
-    out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(d), layer], cwd=ROOT,
-                         capture_output=True, text=True, timeout=900, check=True)
-    r = json.loads(out.stdout.strip().splitlines()[-1])
-    return r["est"], r["rss"]
+    return measure_peak_memory(d, layer, timeout=900)
 
 
 @pytest.mark.parametrize("layer", ["cvxpy", "casadi"])

@@ -12,6 +12,7 @@ import sys
 import numpy as np
 
 from ..exceptions import InfeasibleError, SolverError
+from ..model.constraints import steps_text
 
 __all__ = ["EXIT_INFEASIBLE", "EXIT_FAILED", "solve_or_exit", "run_solve", "verify_or_exit", "summary",
            "steps_text"]
@@ -38,22 +39,6 @@ def solve_or_exit(problem, backend: str = "cvxpy", options: dict | None = None):
         return None, _fail(str(exc), EXIT_INFEASIBLE)
     except SolverError as exc:
         return None, _fail(str(exc), EXIT_FAILED)
-
-
-def steps_text(steps) -> str:
-    """``0-49`` style text of a step list."""
-    steps = list(steps)
-    if not steps:
-        return "none"
-    out, start, prev = [], steps[0], steps[0]
-    for s in steps[1:] + [None]:
-        if s is not None and s == prev + 1:
-            prev = s
-            continue
-        out.append(str(start) if start == prev else f"{start}-{prev}")
-        if s is not None:
-            start = prev = s
-    return ",".join(out)
 
 
 def run_solve(args, problem) -> int:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InfeasibleError, SolverError, ValidationError
+from ..model.constraints import steps_text
 from ..model.problem import Problem
 from ..simulation.violations import exact_constraint_values
 from .solution import ConstrainedCost, ConstrainedSolution
@@ -90,22 +91,10 @@ def _infeasible_message(problem: Problem, conflicts: list, label: str) -> str:
     parts = []
     for pos, items in sorted(by.items(), key=lambda kv: -max(w for _, w in kv[1])):
         steps = sorted(s for s, _ in items if s is not None)
-        where = "" if not steps else " at step" + ("s " if len(steps) > 1 else " ") + _ranges(steps)
+        where = "" if not steps else " at step" + ("s " if len(steps) > 1 else " ") + steps_text(steps, sep=", ")
         parts.append(f"{describe_constraint(cons[pos])}{where}")
     return ("infeasible: no causal affine policy satisfies the constraints; these conflict "
             f"(weight in Clarabel's infeasibility certificate, {label}): " + "; ".join(parts))
-
-
-def _ranges(steps: list[int]) -> str:
-    out, start, prev = [], steps[0], steps[0]
-    for s in steps[1:] + [None]:
-        if s is not None and s == prev + 1:
-            prev = s
-            continue
-        out.append(str(start) if start == prev else f"{start}-{prev}")
-        if s is not None:
-            start = prev = s
-    return ", ".join(out)
 
 
 def solve_constrained(

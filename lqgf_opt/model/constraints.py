@@ -36,7 +36,7 @@ from ._validate import PSD_RTOL, SYM_RTOL, as_matrix
 
 __all__ = [
     "ChanceConstraint", "ExpectedConstraint", "CONSTRAINT_TYPES", "parse_constraints",
-    "constraints_to_dicts",
+    "constraints_to_dicts", "steps_text",
 ]
 
 CONSTRAINT_TYPES = ("chance", "expected", "box")
@@ -137,6 +137,22 @@ def _linear(a: np.ndarray, signal: str) -> str:
         lead = "" if c == 1 else "-" if c == -1 else f"{c:g} "
         return f"{lead}{signal}[{nz[0]}]"
     return f"a'{signal}"
+
+
+def steps_text(steps, sep: str = ",") -> str:
+    """A step list as runs, e.g. ``[0, 1, 2, 5]`` -> ``"0-2,5"``; ``"none"`` when empty."""
+    steps = list(steps)
+    if not steps:
+        return "none"
+    out, start, prev = [], steps[0], steps[0]
+    for s in steps[1:] + [None]:
+        if s is not None and s == prev + 1:
+            prev = s
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if s is not None:
+            start = prev = s
+    return sep.join(out)
 
 
 def _real(value: Any, where: str) -> float:

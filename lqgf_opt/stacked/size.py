@@ -30,7 +30,7 @@ from .progress import emit
 from .structure import SQRT_RTOL
 
 __all__ = ["MEMORY_MODEL", "SizeEstimate", "available_memory", "check_size", "estimate_size",
-           "largest_horizon"]
+           "largest_horizon", "measure_peak_memory"]
 
 #: Bytes of peak resident memory per unit of each count, per modelling layer,
 #: plus a fixed base (the interpreter and imported libraries).  Measured as
@@ -319,3 +319,67 @@ def check_size(problem: Problem, *, probes: bool = False, routes: Sequence[str] 
             estimate=est, largest_T=T_max, available=avail,
         )
     return est
+
+
+_PEAK_CHILD = """
+import json, resource, sys
+from lqgf_opt.model.problem import parse_problem
+from lqgf_opt.stacked import build_structure, solve_route, estimate_size
+d = json.loads(sys.argv[1]); layer = sys.argv[2]
+p = parse_problem(d)
+st = build_structure(p, probes=True)
+if layer == "cvxpy":
+    solve_route(st, "cvxpy/clarabel")
+else:
+    from lqgf_opt.stacked.routes import model_casadi
+    m = model_casadi(st)
+    for name in ("casadi/clarabel", "casadi/piqp"):
+        solve_route(st, name, modelled=m)
+def peak():
+    # VmHWM: the high-water mark of this process's own memory map (ru_maxrss
+    # can carry the parent's peak across fork + exec)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"rss": peak(),
+                  "est": estimate_size(p, probes=True, backend=layer).bytes}))
+"""
+
+
+def measure_peak_memory(problem_data: dict, layer: str, timeout: float = 1800.0) -> tuple[int, int]:
+    """Build and solve a problem (with probes) in a fresh process: (estimate, measured peak), bytes.
+
+    The solvers allocate in C, where tracemalloc cannot see, so the peak is the
+    child process's own high-water mark.  Used to keep :func:`estimate_size`
+    honest (tests and ``benchmarks/bench_stacked.py``).
+
+    Parameters
+    ----------
+    problem_data : dict
+        A problem file's contents (as :func:`~lqgf_opt.model.problem.parse_problem` takes).
+    layer : {"cvxpy", "casadi"}
+        The modelling layer; "casadi" runs both of its QP solvers.
+    timeout : float
+        Seconds before the child is stopped.
+
+    Returns
+    -------
+    (int, int)
+        The estimated and the measured peak memory of the child.
+    """
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    # the child must import this very copy of the package, not another one on the path
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _PEAK_CHILD, json.dumps(problem_data), layer],
+                         capture_output=True, text=True, timeout=timeout, check=True, env=env)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return r["est"], r["rss"]
